@@ -1,0 +1,90 @@
+"""Delay of the plant input by n samples, with the paper's gap fill (ALGORITHM.md §3).
+
+A FIFO holds what is still to be sent. Each scan the new value is queued; while more than n values
+are queued the oldest leaves, so with n constant the output is x(k−n) exactly and n = 0 is the
+identity. When n grows by Δ the queue is short by Δ and the last output is repeated for Δ scans —
+the gap fill — after which the output continues with x(k−n), without a bump. When n shrinks, the
+oldest values are dropped and the output jumps ahead (downstream rate limits apply).
+
+``enable`` False (e.g. the loop is not in AUTO) sends x straight through and refills the queue with it, so
+resuming with n > 0 holds the output for n scans instead of replaying stale values.
+
+Ports
+-----
+====== ====== ==============================================
+input  kind   meaning
+====== ====== ==============================================
+x      real   value to delay (the weighted output u_p)
+n      int    delay in samples, clamped to [0, n_max]
+enable bool   delay on (False: pass through)
+====== ====== ==============================================
+
+====== ====== ==============================================
+output kind   meaning
+====== ====== ==============================================
+y      real   delayed value
+n_act  int    delay in effect after clamping
+====== ====== ==============================================
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import ClassVar
+
+from blocks.base import Inputs, Outputs, Port
+
+
+@dataclass(frozen=True, slots=True)
+class DeadTimeShifterState:
+    """Queued values (oldest first) and the last output."""
+
+    queue: tuple[float, ...]
+    last: float
+
+
+class DeadTimeShifter:
+    """Variable delay line with gap fill.
+
+    Parameters
+    ----------
+    n_max : longest delay in samples; the queue never holds more than n_max + 1 values.
+    y_init : output before any input was seen.
+    """
+
+    INPUTS: ClassVar[tuple[Port, ...]] = (
+        Port("x", "real", doc="value to delay"),
+        Port("n", "int", default=0, doc="delay in samples"),
+        Port("enable", "bool", default=True, doc="delay on; False passes x through"),
+    )
+    OUTPUTS: ClassVar[tuple[Port, ...]] = (
+        Port("y", "real", doc="delayed value"),
+        Port("n_act", "int", doc="delay in effect", diagnostic=True),
+    )
+    FEEDTHROUGH: ClassVar[dict[str, tuple[str, ...]]] = {"y": ("x", "n", "enable"), "n_act": ("n",)}
+
+    def __init__(self, n_max: int, y_init: float = math.nan) -> None:
+        if n_max < 0:
+            raise ValueError(f"n_max must be ≥ 0, got {n_max}")
+        self.n_max = int(n_max)
+        self.y_init = float(y_init)
+
+    def initial_state(self) -> DeadTimeShifterState:
+        return DeadTimeShifterState((), self.y_init)
+
+    def step(self, state: DeadTimeShifterState, inputs: Inputs) -> tuple[Outputs, DeadTimeShifterState]:
+        x = float(inputs["x"])
+        n = min(max(int(inputs["n"]), 0), self.n_max)
+        if not inputs["enable"]:
+            return {"y": x, "n_act": n}, DeadTimeShifterState((x,) * n, x)
+        q = deque(state.queue)
+        q.append(x)
+        while len(q) > n + 1:
+            q.popleft()
+        if len(q) == n + 1:
+            y = q.popleft()
+        else:
+            y = state.last if math.isfinite(state.last) else x
+        return {"y": y, "n_act": n}, DeadTimeShifterState(tuple(q), y)

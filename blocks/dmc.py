@@ -1,0 +1,292 @@
+"""Dynamic Matrix Control on a step-response model, SISO, with optimal output and rate limits.
+
+At scan k, with free response F_k (see :mod:`blocks.step_model`), measured PV y(k) and setpoint r:
+
+    d   = y(k) − F_k[0]                           output bias, held over the horizon
+    e   = r·1 − F_k[1…p] − d·1                    predicted error without further moves
+    min_Δu  (e − GΔu)ᵀ Q (e − GΔu) + λ ΔuᵀΔu      Δu = (Δu(k), …, Δu(k+m−1))
+    s.t.    −rate_dn·Ts ≤ Δuⱼ ≤ rate_up·Ts
+            out_lo ≤ u(k−1) + Σ_{i≤j} Δuᵢ ≤ out_hi   for j = 1…m
+
+G (p×m) is the dynamic matrix Gᵢⱼ = s_{i−j+1} (0 above the diagonal), Q = q·I. The unconstrained
+optimum is Δu = K·e with K = (GᵀQG + λI)⁻¹GᵀQ, computed once; it is used whenever all m of its moves
+satisfy the limits (the fast path), otherwise the QP is solved by the injected solver. Only the first
+move is applied, and F always advances with the move *actually* applied — in every mode — so
+MAN→AUTO is bumpless and limits cause no windup.
+
+Position limits act at once: if OUT is outside new limits it is moved onto them in one scan even if
+that move exceeds the rate limit; every other move respects the rate limit. A rate of 0 means no
+rate limit (the Foundation Fieldbus convention).
+
+Modes (FF precedence): OOS target → OOS (hold); output path Bad → IMAN (hold); PV Bad or NaN → MAN
+(hold, the operator may move OUT); else the target mode. In MAN, OUT moves toward the last operator
+value at the rate limit; in AUTO the DMC computes it. An operator value is a pulse input (NaN when no
+new value this scan), so AUTO→MAN holds the output instead of jumping to a stale value.
+
+Ports
+-----
+========= ====== ===================================================================
+input     kind   meaning
+========= ====== ===================================================================
+sp        real   working setpoint r
+pv        real   measured output y
+pv_status status quality of pv
+mode_target int  MODE_BLK.TARGET (blocks.modes bits)
+out_man   real   operator OUT for MAN, pulse (NaN = no new value)
+out_hi_lim real  upper limit of OUT
+out_lo_lim real  lower limit of OUT
+out_rate_up real max rise of OUT per second (0 = none)
+out_rate_dn real max fall of OUT per second (0 = none)
+out_path_status status  quality of the output path (readback); Bad → IMAN
+========= ====== ===================================================================
+
+========= ====== ===================================================================
+output    kind   meaning
+========= ====== ===================================================================
+out       real   controller output u(k)
+out_status status Good, GoodClamped (a limit was active), BadOutOfService (OOS)
+mode_actual int  MODE_BLK.ACTUAL
+in_auto   bool   actual mode is AUTO
+limited   bool   the limits changed the move this scan (saturation)
+yhat      real   model output F_k[0] = ŷ(k)
+bias      real   d = y(k) − ŷ(k)
+qp_used   bool   the QP was solved this scan (the fast path was infeasible)
+========= ====== ===================================================================
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from blocks import modes, status
+from blocks.base import Inputs, Outputs, Port
+from blocks.limits import limit_move
+from blocks.step_model import FloatArray, advance, extended_step
+
+QpSolver = Callable[
+    [FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray],
+    "FloatArray | None",
+]
+"""``solve(H, g, A, a_lo, a_hi, x_lo, x_hi) -> x | None``: min ½xᵀHx + gᵀx s.t. x_lo ≤ x ≤ x_hi and
+a_lo ≤ A·x ≤ a_hi; ``None`` when infeasible or failed. :func:`runtime.qp.daqp_solver` is one."""
+
+_INF = math.inf
+_EPS = 1e-9
+
+
+@dataclass(frozen=True, slots=True)
+class DmcState:
+    """Free response, last applied output and mode memory."""
+
+    free: FloatArray
+    out: float
+    initialized: bool
+    man_target: float
+
+
+class Dmc:
+    """DMC with bias feedback, QP-enforced output/rate limits and MAN/AUTO modes.
+
+    Parameters
+    ----------
+    step_response : s₁…s_N, the unit step response of the model at the scan period.
+    ts_s : scan (sample) period in seconds.
+    p, m : prediction and control horizon, 1 ≤ m ≤ p ≤ N.
+    move_suppression : λ > 0 (λ = 0 makes GᵀQG + λI ill-conditioned for dead-time models).
+    output_weight : q > 0, Q = q·I.
+    out_init : OUT before the first scan (the actuator's position).
+    qp_solver : solver for the constrained move; without one the first move is clamped
+        (sub-optimal, kept for tests and for a controller built without a solver).
+    """
+
+    INPUTS: ClassVar[tuple[Port, ...]] = (
+        Port("sp", "real", doc="working setpoint"),
+        Port("pv", "real", doc="process value"),
+        Port("pv_status", "status", default=status.GOOD, doc="quality of pv"),
+        Port("mode_target", "int", default=modes.AUTO, doc="MODE_BLK.TARGET"),
+        Port("out_man", "real", default=math.nan, doc="operator OUT in MAN (pulse)", pulse=True),
+        Port("out_hi_lim", "real", default=_INF, doc="OUT upper limit"),
+        Port("out_lo_lim", "real", default=-_INF, doc="OUT lower limit"),
+        Port("out_rate_up", "real", "1/s", 0.0, "max OUT rise per second, 0 = none"),
+        Port("out_rate_dn", "real", "1/s", 0.0, "max OUT fall per second, 0 = none"),
+        Port("out_path_status", "status", default=status.GOOD, doc="output path quality"),
+    )
+    OUTPUTS: ClassVar[tuple[Port, ...]] = (
+        Port("out", "real", doc="controller output u"),
+        Port("out_status", "status", doc="quality of out", diagnostic=True),
+        Port("mode_actual", "int", doc="MODE_BLK.ACTUAL", diagnostic=True),
+        Port("in_auto", "bool", doc="actual mode is AUTO", diagnostic=True),
+        Port("limited", "bool", doc="a limit changed the move", diagnostic=True),
+        Port("yhat", "real", doc="model output ŷ(k)", diagnostic=True),
+        Port("bias", "real", doc="y − ŷ", diagnostic=True),
+        Port("qp_used", "bool", doc="QP solved this scan", diagnostic=True),
+    )
+    _ALL_IN: ClassVar[tuple[str, ...]] = tuple(p.name for p in INPUTS)
+    FEEDTHROUGH: ClassVar[dict[str, tuple[str, ...]]] = {
+        "out": _ALL_IN,
+        "out_status": _ALL_IN,
+        "mode_actual": ("mode_target", "pv", "pv_status", "out_path_status"),
+        "in_auto": ("mode_target", "pv", "pv_status", "out_path_status"),
+        "limited": _ALL_IN,
+        "bias": ("pv", "pv_status"),
+        "qp_used": _ALL_IN,
+    }
+
+    def __init__(
+        self,
+        step_response: Sequence[float] | FloatArray,
+        ts_s: float,
+        p: int,
+        m: int,
+        move_suppression: float = 1.0,
+        output_weight: float = 1.0,
+        out_init: float = 0.0,
+        qp_solver: QpSolver | None = None,
+    ) -> None:
+        s = np.asarray(step_response, dtype=float)
+        n = s.size
+        if s.ndim != 1 or n < 1 or not np.all(np.isfinite(s)):
+            raise ValueError("step_response must be a non-empty 1-D vector of finite numbers")
+        if not 1 <= m <= p <= n:
+            raise ValueError(f"horizons must satisfy 1 ≤ m ≤ p ≤ N, got m={m}, p={p}, N={n}")
+        if not move_suppression > 0.0:
+            raise ValueError(f"move_suppression must be > 0, got {move_suppression}")
+        if not output_weight > 0.0:
+            raise ValueError(f"output_weight must be > 0, got {output_weight}")
+        if not ts_s > 0.0:
+            raise ValueError(f"ts_s must be > 0, got {ts_s}")
+        self.ts_s = float(ts_s)
+        self.p = p
+        self.m = m
+        self.out_init = float(out_init)
+        self.step_response = s
+        self._s_ext = extended_step(s)
+        self._solver = qp_solver
+        g = np.zeros((p, m))
+        for j in range(m):
+            g[j:, j] = s[: p - j]
+        self.dynamic_matrix = g
+        gtq = output_weight * g.T
+        hess = gtq @ g + move_suppression * np.eye(m)
+        self._hess = hess
+        self._gtq = gtq
+        self.gain = np.linalg.solve(hess, gtq)
+        self._k1 = np.ascontiguousarray(self.gain[0])
+        self._tril = np.tril(np.ones((m, m)))
+        self._no_limit = np.full(m, _INF)
+
+    def initial_state(self) -> DmcState:
+        """Uninitialised: the first usable PV sets the free response (steady state assumed)."""
+        free = np.zeros(self._s_ext.size)
+        return DmcState(free=free, out=self.out_init, initialized=False, man_target=self.out_init)
+
+    def free_response(self, state: DmcState) -> FloatArray:
+        """F_k[1…p], the predicted output over the horizon without further moves (for tests)."""
+        return state.free[1 : self.p + 1]
+
+    def step(self, state: DmcState, inputs: Inputs) -> tuple[Outputs, DmcState]:
+        pv = float(inputs["pv"])
+        pv_ok = status.usable(pv, int(inputs["pv_status"]))
+        free = state.free
+        initialized = state.initialized
+        if not initialized and pv_ok:
+            free = np.full(self._s_ext.size, pv)
+            initialized = True
+        u_prev = state.out
+        hi = float(inputs["out_hi_lim"])
+        lo = float(inputs["out_lo_lim"])
+        rate_up = float(inputs["out_rate_up"])
+        rate_dn = float(inputs["out_rate_dn"])
+        up = rate_up * self.ts_s if rate_up > 0.0 else _INF
+        dn = rate_dn * self.ts_s if rate_dn > 0.0 else _INF
+
+        target = int(inputs["mode_target"])
+        if target == modes.OOS:
+            mode = modes.OOS
+        elif status.is_bad(int(inputs["out_path_status"])):
+            mode = modes.IMAN
+        elif not pv_ok or not initialized:
+            mode = modes.MAN
+        else:
+            mode = modes.AUTO if target == modes.AUTO else modes.MAN
+
+        man_target = state.man_target
+        qp_used = False
+        bias = pv - float(free[0]) if pv_ok else math.nan
+        if mode == modes.AUTO:
+            u, limited, qp_used = self._auto_move(free, bias, float(inputs["sp"]), u_prev, hi, lo, up, dn)
+            man_target = u
+        elif mode == modes.MAN:
+            cmd = float(inputs["out_man"])
+            if math.isfinite(cmd):
+                man_target = cmd
+            u, limited = limit_move(man_target, u_prev, hi, lo, up, dn)
+        else:
+            u, limited = u_prev, False
+            man_target = u_prev
+
+        du = u - u_prev
+        new_free = advance(free, self._s_ext, du) if initialized else free
+        if mode == modes.OOS:
+            out_status = status.BAD_OUT_OF_SERVICE
+        elif limited:
+            out_status = status.GOOD_CLAMPED
+        else:
+            out_status = status.GOOD
+        outputs: Outputs = {
+            "out": u,
+            "out_status": out_status,
+            "mode_actual": mode,
+            "in_auto": mode == modes.AUTO,
+            "limited": limited,
+            "yhat": float(free[0]),
+            "bias": bias,
+            "qp_used": qp_used,
+        }
+        return outputs, DmcState(new_free, u, initialized, man_target)
+
+    def unconstrained_moves(self, state: DmcState, sp: float, pv: float) -> FloatArray:
+        """All m unconstrained moves K·e for the given state (for tests and diagnostics)."""
+        e = sp - state.free[1 : self.p + 1] - (pv - state.free[0])
+        result: FloatArray = self.gain @ e
+        return result
+
+    def _auto_move(
+        self, free: FloatArray, bias: float, sp: float, u_prev: float, hi: float, lo: float, up: float, dn: float
+    ) -> tuple[float, bool, bool]:
+        e = (sp - bias) - free[1 : self.p + 1]
+        unlimited = hi == _INF and lo == -_INF and up == _INF and dn == _INF
+        if unlimited:
+            return u_prev + float(self._k1 @ e), False, False
+        moves = self.gain @ e
+        pos = u_prev + np.cumsum(moves)
+        if (
+            float(moves.max()) <= up + _EPS
+            and float(moves.min()) >= -dn - _EPS
+            and float(pos.max()) <= hi + _EPS
+            and float(pos.min()) >= lo - _EPS
+        ):
+            return u_prev + float(moves[0]), False, False
+        if self._solver is None:
+            u, _ = limit_move(u_prev + float(moves[0]), u_prev, hi, lo, up, dn)
+            return u, True, False
+        x_lo = np.full(self.m, -dn)
+        x_hi = np.full(self.m, up)
+        # A jump onto moved position limits is allowed on the first move only (see module docstring).
+        x_lo[0] = min(-dn, lo - u_prev)
+        x_hi[0] = max(up, hi - u_prev)
+        a_lo = np.full(self.m, lo - u_prev)
+        a_hi = np.full(self.m, hi - u_prev)
+        g = -(self._gtq @ e)
+        x = self._solver(self._hess, g, self._tril, a_lo, a_hi, x_lo, x_hi)
+        if x is None or not math.isfinite(float(x[0])):
+            u, _ = limit_move(u_prev + float(moves[0]), u_prev, hi, lo, up, dn)
+            return u, True, True
+        u, _ = limit_move(u_prev + float(x[0]), u_prev, hi, lo, up, dn)
+        return u, True, True
+

@@ -1,0 +1,23 @@
+"""Output position and rate limiting shared by the DMC (MAN moves) and the output limiter."""
+
+from __future__ import annotations
+
+_EPS = 1e-9
+
+
+def limit_move(target: float, last: float, hi: float, lo: float, up: float, dn: float) -> tuple[float, bool]:
+    """Move from ``last`` toward ``target`` by at most ``up``/``dn``, then clamp into [lo, hi].
+
+    Position limits win over the rate limit: a value outside freshly moved limits lands on them in
+    one step. Returns the value and whether a limit changed it.
+    """
+    u = target
+    if u > last + up:
+        u = last + up
+    elif u < last - dn:
+        u = last - dn
+    if u > hi:
+        u = hi
+    if u < lo:
+        u = lo
+    return u, abs(u - target) > _EPS

@@ -1,0 +1,408 @@
+"""AWO weights a, b and dead-time shift n from the detected peaks, with stop rules and a guard.
+
+ALGORITHM.md §2–4:
+
+- **a** (eq. 14): a_ratio = ŷ′(first peak)/y′(first peak), applied online as soon as both first
+  peaks are known. **b** (eq. 15, off by default): b_ratio = y′(second peak)/ŷ′(second peak),
+  only in a transient where a was already in effect. Updates are multiplicative, each ratio clamped
+  to [1 − max_step, 1 + max_step], and the weights to their bounds.
+- **n**: the onset difference onset(ŷ′) − onset(y′) is added to n (the plant input is delayed when
+  the plant leads). A negative difference with n = 0 means the model's dead time is too *short*;
+  delaying the plant input cannot fix that, so n stays and ``dead_time_hint`` reports the samples
+  the model's dead time should grow by.
+- **stop rules**: a transient whose ratios are within ``converge_tol`` of 1, or one that ended with
+  overshoot within ``overshoot_limit`` after an update, stops adaptation (CONVERGED) until re-armed.
+- **freeze**: while the loop is not in AUTO, the output is limited or the PV is bad, the running
+  transient is abandoned (state FROZEN, reason given) and learning resumes at the next setpoint
+  change. The operator's freeze latches until re-armed; reset restores a = b = 1, n = 0.
+- **do no harm**: every update is checked against the next complete transient in the same
+  direction. If its overshoot grew by more than ``guard_overshoot`` (fraction of |Δr|) or its IAE by
+  more than ``guard_iae`` (relative), the weights roll back to those before the update and
+  adaptation freezes (ROLLED_BACK, reason ``worse``). A growing error envelope (``diverging``)
+  rolls back at once to the last validated weights (plain DMC if none).
+
+Inputs that come from the DMC (``in_auto``, ``limited``) are read as of the same scan; they only
+gate learning, never the weights of this scan.
+
+Ports
+-----
+============ ====== =============================================================
+input        kind   meaning
+============ ====== =============================================================
+(detector)          sp_change, valid, onsets, n_detected, first_peak, y1, yhat1, second_peak,
+                    y2, yhat2, done, complete, direction, overshoot, iae, diverging
+pv_status    status quality of the PV
+in_auto      bool   loop actual mode is AUTO
+limited      bool   the output is at a limit
+adapt_enable bool   ADAPT_ENABLE (False: weights held, nothing learned)
+freeze       bool   FreezeAdaptation (pulse)
+reset        bool   ResetWeights (pulse)
+rearm        bool   re-arm after CONVERGED / FROZEN / ROLLED_BACK (pulse)
+============ ====== =============================================================
+
+=============== ====== =========================================================
+output          kind   meaning
+=============== ====== =========================================================
+a, b            real   weights
+n               int    dead-time shift in samples
+adapt_state     int    ADAPT_STATE, see ``STATES``
+reason          int    why it is in that state, see ``REASONS``
+update_count    int    updates applied
+a_ratio         real   last measured a ratio
+b_ratio         real   last measured b ratio
+dead_time_hint  int    samples to add to the model's dead time (plant lags the model)
+=============== ====== =========================================================
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import ClassVar
+
+from blocks import status
+from blocks.base import Inputs, Outputs, Port
+
+IDLE, WAITING, UPDATED, CONVERGED, FROZEN, ROLLED_BACK, DISABLED = range(7)
+STATES: dict[int, str] = {
+    IDLE: "idle",
+    WAITING: "waiting-for-peak",
+    UPDATED: "updated",
+    CONVERGED: "converged",
+    FROZEN: "frozen",
+    ROLLED_BACK: "rolled-back",
+    DISABLED: "disabled",
+}
+R_NONE, R_NOT_AUTO, R_LIMITED, R_PV_BAD, R_OPERATOR, R_WORSE, R_DIVERGING, R_SUPERIMPOSED, R_OVERSHOOT_OK, R_RESET = range(
+    10
+)
+REASONS: dict[int, str] = {
+    R_NONE: "",
+    R_NOT_AUTO: "loop not in AUTO",
+    R_LIMITED: "output at a limit",
+    R_PV_BAD: "PV bad",
+    R_OPERATOR: "frozen by operator",
+    R_WORSE: "transient after update worse: rolled back",
+    R_DIVERGING: "error envelope growing: rolled back",
+    R_SUPERIMPOSED: "y′ and ŷ′ superimpose",
+    R_OVERSHOOT_OK: "overshoot within the accepted limit",
+    R_RESET: "weights reset",
+}
+
+Weights = tuple[float, float, int]
+
+
+@dataclass(frozen=True, slots=True)
+class PendingCheck:
+    """An update waiting for the next comparable transient."""
+
+    direction: int
+    overshoot: float
+    iae: float
+    before: Weights
+
+
+@dataclass(frozen=True, slots=True)
+class WeightUpdaterState:
+    """Weights, the state machine and the guard's pending checks."""
+
+    a: float = 1.0
+    b: float = 1.0
+    n: int = 0
+    adapt_state: int = IDLE
+    reason: int = R_NONE
+    update_count: int = 0
+    a_ratio: float = math.nan
+    b_ratio: float = math.nan
+    dead_time_hint: int = 0
+    # The running transient.
+    learning: bool = False
+    updated_here: bool = False
+    before_here: Weights = (1.0, 1.0, 0)
+    a_in_effect: bool = False
+    ratios_ok: bool = True
+    measured: bool = False
+    ever_updated: bool = False
+    pending: tuple[PendingCheck, ...] = field(default_factory=tuple)
+    last_good: Weights = (1.0, 1.0, 0)
+
+
+class WeightUpdater:
+    """Online adaptation of a, b, n (see the module docstring).
+
+    Parameters
+    ----------
+    a_lo, a_hi, b_lo, b_hi : engineer bounds on the weights.
+    max_step : largest relative change of a weight per update (a ratio is clamped to 1 ± max_step).
+    b_enable : adapt b (eq. 15); off by default.
+    n_enable : adapt the dead-time shift n.
+    n_max : largest shift in samples (the dead-time shifter's buffer).
+    converge_tol : ratios within this of 1 count as superimposed.
+    overshoot_limit : accepted overshoot, fraction of |Δr|.
+    guard_overshoot : allowed growth of overshoot (fraction of |Δr|) before a rollback.
+    guard_iae : allowed relative growth of IAE before a rollback.
+    a_init, b_init, n_init : weights at start (e.g. restored from retain).
+    """
+
+    INPUTS: ClassVar[tuple[Port, ...]] = (
+        Port("sp_change", "bool", default=False),
+        Port("valid", "bool", default=False),
+        Port("onsets", "bool", default=False),
+        Port("n_detected", "int", default=0),
+        Port("first_peak", "bool", default=False),
+        Port("y1", "real", "1/s", math.nan),
+        Port("yhat1", "real", "1/s", math.nan),
+        Port("second_peak", "bool", default=False),
+        Port("y2", "real", "1/s", math.nan),
+        Port("yhat2", "real", "1/s", math.nan),
+        Port("done", "bool", default=False),
+        Port("complete", "bool", default=False),
+        Port("direction", "int", default=1),
+        Port("overshoot", "real", default=0.0),
+        Port("iae", "real", "s", 0.0),
+        Port("diverging", "bool", default=False),
+        Port("pv_status", "status", default=status.GOOD, doc="quality of the PV"),
+        Port("in_auto", "bool", default=True, doc="loop in AUTO"),
+        Port("limited", "bool", default=False, doc="output at a limit"),
+        Port("adapt_enable", "bool", default=True, doc="ADAPT_ENABLE"),
+        Port("freeze", "bool", default=False, doc="FreezeAdaptation (pulse)", pulse=True),
+        Port("reset", "bool", default=False, doc="ResetWeights (pulse)", pulse=True),
+        Port("rearm", "bool", default=False, doc="re-arm adaptation (pulse)", pulse=True),
+    )
+    OUTPUTS: ClassVar[tuple[Port, ...]] = (
+        Port("a", "real", doc="gain weight"),
+        Port("b", "real", doc="exponent weight"),
+        Port("n", "int", doc="dead-time shift, samples"),
+        Port("adapt_state", "int", doc="ADAPT_STATE", diagnostic=True),
+        Port("reason", "int", doc="reason for the state", diagnostic=True),
+        Port("update_count", "int", doc="updates applied", diagnostic=True),
+        Port("a_ratio", "real", doc="last a ratio", diagnostic=True),
+        Port("b_ratio", "real", doc="last b ratio", diagnostic=True),
+        Port("dead_time_hint", "int", doc="samples to add to the model dead time", diagnostic=True),
+    )
+    _ALL: ClassVar[tuple[str, ...]] = tuple(p.name for p in INPUTS)
+    FEEDTHROUGH: ClassVar[dict[str, tuple[str, ...]]] = dict.fromkeys((p.name for p in OUTPUTS), _ALL)
+
+    def __init__(
+        self,
+        a_lo: float = 0.05,
+        a_hi: float = 5.0,
+        b_lo: float = 0.1,
+        b_hi: float = 3.0,
+        max_step: float = 0.6,
+        b_enable: bool = False,
+        n_enable: bool = True,
+        n_max: int = 0,
+        converge_tol: float = 0.05,
+        overshoot_limit: float = 0.05,
+        guard_overshoot: float = 0.03,
+        guard_iae: float = 0.15,
+        a_init: float = 1.0,
+        b_init: float = 1.0,
+        n_init: int = 0,
+    ) -> None:
+        if not 0.0 < a_lo <= a_init <= a_hi:
+            raise ValueError(f"need 0 < a_lo ≤ a_init ≤ a_hi, got {a_lo}, {a_init}, {a_hi}")
+        if not 0.0 < b_lo <= b_init <= b_hi:
+            raise ValueError(f"need 0 < b_lo ≤ b_init ≤ b_hi, got {b_lo}, {b_init}, {b_hi}")
+        if not 0.0 < max_step < 1.0:
+            raise ValueError(f"max_step must be in (0, 1), got {max_step}")
+        if not 0 <= n_init <= n_max:
+            raise ValueError(f"need 0 ≤ n_init ≤ n_max, got {n_init}, {n_max}")
+        self.a_lo, self.a_hi, self.b_lo, self.b_hi = float(a_lo), float(a_hi), float(b_lo), float(b_hi)
+        self.max_step = float(max_step)
+        self.b_enable = bool(b_enable)
+        self.n_enable = bool(n_enable)
+        self.n_max = int(n_max)
+        self.converge_tol = float(converge_tol)
+        self.overshoot_limit = float(overshoot_limit)
+        self.guard_overshoot = float(guard_overshoot)
+        self.guard_iae = float(guard_iae)
+        self.init: Weights = (float(a_init), float(b_init), int(n_init))
+
+    def initial_state(self) -> WeightUpdaterState:
+        a, b, n = self.init
+        return WeightUpdaterState(a=a, b=b, n=n, last_good=self.init, before_here=self.init)
+
+    def step(self, state: WeightUpdaterState, inputs: Inputs) -> tuple[Outputs, WeightUpdaterState]:
+        st = state
+        if inputs["reset"]:
+            st = replace(
+                self.initial_state(), adapt_state=IDLE, reason=R_RESET, update_count=st.update_count
+            )
+            st = replace(st, a=1.0, b=1.0, n=0, last_good=(1.0, 1.0, 0), before_here=(1.0, 1.0, 0))
+        if inputs["rearm"] and st.adapt_state in (CONVERGED, FROZEN, ROLLED_BACK, DISABLED):
+            st = replace(st, adapt_state=IDLE, reason=R_NONE, learning=False)
+        if inputs["freeze"]:
+            st = replace(st, adapt_state=FROZEN, reason=R_OPERATOR, learning=False)
+        if not inputs["adapt_enable"]:
+            if st.adapt_state != DISABLED:
+                st = replace(st, adapt_state=DISABLED, reason=R_NONE, learning=False, pending=())
+            return self._outputs(st), st
+        if st.adapt_state == DISABLED:
+            st = replace(st, adapt_state=IDLE)
+        latched = st.adapt_state in (ROLLED_BACK,) or (st.adapt_state == FROZEN and st.reason == R_OPERATOR)
+
+        # The guard runs even when learning is stopped: a converged update may still prove harmful.
+        if inputs["diverging"] and self._weights(st) != st.last_good:
+            st = self._roll_back(st, st.last_good, R_DIVERGING)
+            return self._outputs(st), st
+        if inputs["done"]:
+            st = self._transient_done(st, inputs)
+            latched = latched or st.adapt_state == ROLLED_BACK
+
+        inhibit = R_NONE
+        if not inputs["in_auto"]:
+            inhibit = R_NOT_AUTO
+        elif status.is_bad(int(inputs["pv_status"])):
+            inhibit = R_PV_BAD
+        elif inputs["limited"]:
+            inhibit = R_LIMITED
+
+        if inputs["sp_change"] and not latched:
+            learning = bool(inputs["valid"]) and st.adapt_state != CONVERGED and inhibit == R_NONE
+            measuring = bool(inputs["valid"]) and inhibit == R_NONE
+            st = replace(
+                st,
+                learning=learning,
+                measured=measuring,
+                updated_here=False,
+                before_here=self._weights(st),
+                a_in_effect=st.update_count > 0,
+                ratios_ok=True,
+                adapt_state=WAITING if learning else st.adapt_state,
+                reason=R_NONE if learning else st.reason,
+            )
+        if inhibit != R_NONE and (st.learning or st.measured) and not latched:
+            st = replace(st, learning=False, measured=False, adapt_state=FROZEN, reason=inhibit)
+        elif inhibit == R_NONE and st.adapt_state == FROZEN and st.reason in (R_NOT_AUTO, R_LIMITED, R_PV_BAD):
+            st = replace(st, adapt_state=IDLE, reason=R_NONE)
+
+        if st.measured:
+            st = self._learn(st, inputs)
+        return self._outputs(st), st
+
+    # --- the running transient -------------------------------------------------------------
+
+    def _learn(self, st: WeightUpdaterState, inputs: Inputs) -> WeightUpdaterState:
+        a, b, n = st.a, st.b, st.n
+        changed = False
+        hint = st.dead_time_hint
+        if inputs["onsets"] and self.n_enable:
+            dn = int(inputs["n_detected"])
+            if dn != 0 and st.learning:
+                new_n = min(max(n + dn, 0), self.n_max)
+                if dn < 0 and n + dn < 0:
+                    hint = -(n + dn)
+                if new_n != n:
+                    n, changed = new_n, True
+            if dn != 0:
+                st = replace(st, ratios_ok=False)
+        if inputs["first_peak"]:
+            y1 = float(inputs["y1"])
+            yhat1 = float(inputs["yhat1"])
+            if y1 > 0.0 and yhat1 > 0.0:
+                ratio = yhat1 / y1
+                ok = abs(ratio - 1.0) <= self.converge_tol
+                st = replace(st, a_ratio=ratio, ratios_ok=st.ratios_ok and ok)
+                if st.learning and not ok:
+                    a = self._clamp(a * self._limit_ratio(ratio), self.a_lo, self.a_hi)
+                    changed = changed or a != st.a
+        if inputs["second_peak"] and self.b_enable:
+            y2 = float(inputs["y2"])
+            yhat2 = float(inputs["yhat2"])
+            if y2 > 0.0 and yhat2 > 0.0 and (st.a_in_effect or st.updated_here):
+                ratio = y2 / yhat2
+                ok = abs(ratio - 1.0) <= self.converge_tol
+                st = replace(st, b_ratio=ratio, ratios_ok=st.ratios_ok and ok)
+                if st.learning and not ok:
+                    b = self._clamp(b * self._limit_ratio(ratio), self.b_lo, self.b_hi)
+                    changed = changed or b != st.b
+        st = replace(st, dead_time_hint=hint)
+        if changed:
+            st = replace(
+                st,
+                a=a,
+                b=b,
+                n=n,
+                updated_here=True,
+                ever_updated=True,
+                update_count=st.update_count + 1,
+                adapt_state=UPDATED,
+                reason=R_NONE,
+            )
+        return st
+
+    def _transient_done(self, st: WeightUpdaterState, inputs: Inputs) -> WeightUpdaterState:
+        complete = bool(inputs["complete"])
+        direction = int(inputs["direction"])
+        overshoot = float(inputs["overshoot"])
+        iae = float(inputs["iae"])
+        if not st.measured:
+            return replace(st, learning=False)
+        pending = st.pending
+        if complete:
+            # Check the oldest pending update of this direction against this transient.
+            for i, chk in enumerate(pending):
+                if chk.direction != direction:
+                    continue
+                worse = overshoot > chk.overshoot + self.guard_overshoot or iae > chk.iae * (1.0 + self.guard_iae)
+                if worse:
+                    return self._roll_back(st, chk.before, R_WORSE)
+                pending = pending[:i] + pending[i + 1 :]
+                break
+            if st.updated_here:
+                pending = (*pending, PendingCheck(direction, overshoot, iae, st.before_here))
+        last_good = pending[0].before if pending else self._weights(st)
+        st = replace(st, pending=pending, last_good=last_good, learning=False, measured=False)
+        if st.adapt_state == CONVERGED:
+            return st
+        if complete and st.ratios_ok and not st.updated_here and not math.isnan(st.a_ratio):
+            return replace(st, adapt_state=CONVERGED, reason=R_SUPERIMPOSED)
+        if complete and st.ever_updated and overshoot <= self.overshoot_limit:
+            return replace(st, adapt_state=CONVERGED, reason=R_OVERSHOOT_OK)
+        if st.adapt_state in (WAITING, UPDATED):
+            return replace(st, adapt_state=IDLE)
+        return st
+
+    # --- helpers ---------------------------------------------------------------------------
+
+    def _roll_back(self, st: WeightUpdaterState, to: Weights, reason: int) -> WeightUpdaterState:
+        a, b, n = to
+        return replace(
+            st,
+            a=a,
+            b=b,
+            n=n,
+            adapt_state=ROLLED_BACK,
+            reason=reason,
+            learning=False,
+            measured=False,
+            pending=(),
+            last_good=to,
+        )
+
+    def _limit_ratio(self, ratio: float) -> float:
+        return self._clamp(ratio, 1.0 - self.max_step, 1.0 + self.max_step)
+
+    @staticmethod
+    def _clamp(x: float, lo: float, hi: float) -> float:
+        return lo if x < lo else hi if x > hi else x
+
+    @staticmethod
+    def _weights(st: WeightUpdaterState) -> Weights:
+        return (st.a, st.b, st.n)
+
+    @staticmethod
+    def _outputs(st: WeightUpdaterState) -> Outputs:
+        return {
+            "a": st.a,
+            "b": st.b,
+            "n": st.n,
+            "adapt_state": st.adapt_state,
+            "reason": st.reason,
+            "update_count": st.update_count,
+            "a_ratio": st.a_ratio,
+            "b_ratio": st.b_ratio,
+            "dead_time_hint": st.dead_time_hint,
+        }

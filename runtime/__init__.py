@@ -1,0 +1,1 @@
+"""softdcs runtime: block graph, executor, simulated and live time, command line."""

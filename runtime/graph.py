@@ -1,0 +1,237 @@
+"""A block graph as data, checked once when it is built.
+
+A :class:`GraphSpec` names block instances, connections ``src.port -> dst.port``, initial values of
+unconnected inputs (parameters an operator or engineer may later change by command), and the I/O
+bindings: which inputs a plant read sets and which outputs a plant write takes.
+
+:func:`compile_graph` checks everything at once and raises one :class:`WiringError` listing every
+problem: unknown blocks and ports, a port used in the wrong direction, kind mismatches, an input
+driven twice, parameters on connected or unknown inputs, outputs nobody uses (unless diagnostic or
+exposed), and cycles. A cycle whose every connection carries a same-scan value is an algebraic loop
+when it also runs through feedthrough paths inside the blocks, and is named port by port; a cycle
+must be broken by a ``next_scan`` output. The execution order is computed here, once.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from blocks.base import Block, Port
+from runtime.errors import WiringError
+
+_REF = re.compile(r"^\s*([A-Za-z_][\w]*)\.([A-Za-z_][\w]*)\s*$")
+
+
+def parse_ref(text: str) -> tuple[str, str]:
+    """``"dmc.out"`` → ``("dmc", "out")``; raises ``ValueError`` on anything else."""
+    m = _REF.match(text)
+    if not m:
+        raise ValueError(f"expected 'block.port', got {text!r}")
+    return m.group(1), m.group(2)
+
+
+@dataclass(frozen=True, slots=True)
+class Connection:
+    """``src.src_port -> dst.dst_port``."""
+
+    src: str
+    src_port: str
+    dst: str
+    dst_port: str
+
+    @classmethod
+    def parse(cls, text: str) -> Connection:
+        """Parse ``"a.out -> b.in"``."""
+        parts = text.split("->")
+        if len(parts) != 2:
+            raise ValueError(f"expected 'block.port -> block.port', got {text!r}")
+        s, sp = parse_ref(parts[0])
+        d, dp = parse_ref(parts[1])
+        return cls(s, sp, d, dp)
+
+    def __str__(self) -> str:
+        return f"{self.src}.{self.src_port} -> {self.dst}.{self.dst_port}"
+
+
+@dataclass(frozen=True, slots=True)
+class IoInput:
+    """A plant read channel: its value sets ``value`` and its status sets ``status`` (block.port)."""
+
+    value: str
+    status: str | None = None
+
+
+@dataclass
+class GraphSpec:
+    """Blocks, connections, parameters and I/O bindings of one controller."""
+
+    blocks: dict[str, Block[Any]]
+    connections: list[Connection]
+    params: dict[str, Any] = field(default_factory=dict)
+    io_inputs: dict[str, IoInput] = field(default_factory=dict)
+    io_outputs: dict[str, str] = field(default_factory=dict)
+    exposed: set[str] = field(default_factory=set)
+
+
+@dataclass(frozen=True)
+class CompiledGraph:
+    """A checked graph: the spec plus the execution order and port tables."""
+
+    spec: GraphSpec
+    order: tuple[str, ...]
+    inputs: Mapping[str, Mapping[str, Port]]
+    outputs: Mapping[str, Mapping[str, Port]]
+    driven: frozenset[tuple[str, str]]
+
+
+def _table(ports: tuple[Port, ...], where: str, problems: list[str]) -> dict[str, Port]:
+    table: dict[str, Port] = {}
+    for p in ports:
+        if p.name in table:
+            problems.append(f"{where}: duplicate port {p.name!r}")
+        table[p.name] = p
+    return table
+
+
+def compile_graph(spec: GraphSpec) -> CompiledGraph:
+    """Check a graph and compute its execution order; raise :class:`WiringError` on any problem."""
+    problems: list[str] = []
+    ins: dict[str, dict[str, Port]] = {}
+    outs: dict[str, dict[str, Port]] = {}
+    for name, blk in spec.blocks.items():
+        ins[name] = _table(blk.INPUTS, name, problems)
+        outs[name] = _table(blk.OUTPUTS, name, problems)
+
+    def check_ref(block: str, port: str, direction: str, what: str) -> Port | None:
+        if block not in spec.blocks:
+            problems.append(f"{what}: unknown block {block!r} (known: {', '.join(sorted(spec.blocks))})")
+            return None
+        table = ins[block] if direction == "in" else outs[block]
+        if port in table:
+            return table[port]
+        other = outs[block] if direction == "in" else ins[block]
+        kind = "input" if direction == "in" else "output"
+        if port in other:
+            problems.append(f"{what}: {block}.{port} is an {'output' if direction == 'in' else 'input'}, not an {kind}")
+        else:
+            problems.append(f"{what}: {block} has no {kind} {port!r} (has: {', '.join(sorted(table))})")
+        return None
+
+    driven: dict[tuple[str, str], str] = {}
+    used_outputs: set[tuple[str, str]] = set()
+    for c in spec.connections:
+        sp = check_ref(c.src, c.src_port, "out", f"connection {c}")
+        dp = check_ref(c.dst, c.dst_port, "in", f"connection {c}")
+        if sp is not None and dp is not None and sp.kind != dp.kind:
+            problems.append(f"connection {c}: kind mismatch, {c.src}.{c.src_port} is {sp.kind}, {c.dst}.{c.dst_port} is {dp.kind}")
+        key = (c.dst, c.dst_port)
+        if key in driven:
+            problems.append(f"connection {c}: {c.dst}.{c.dst_port} is already driven by {driven[key]}")
+        driven[key] = str(c)
+        used_outputs.add((c.src, c.src_port))
+
+    for channel, io in spec.io_inputs.items():
+        for ref, kind in ((io.value, "real"), (io.status, "status")):
+            if ref is None:
+                continue
+            b, p = parse_ref(ref)
+            port = check_ref(b, p, "in", f"I/O input {channel!r}")
+            if port is not None and port.kind != kind:
+                problems.append(f"I/O input {channel!r}: {ref} is {port.kind}, expected {kind}")
+            if (b, p) in driven:
+                problems.append(f"I/O input {channel!r}: {ref} is already driven by {driven[(b, p)]}")
+            driven[(b, p)] = f"I/O {channel}"
+    for channel, ref in spec.io_outputs.items():
+        b, p = parse_ref(ref)
+        if check_ref(b, p, "out", f"I/O output {channel!r}") is not None:
+            used_outputs.add((b, p))
+    for ref in spec.exposed:
+        b, p = parse_ref(ref)
+        if check_ref(b, p, "out", f"exposed tag {ref!r}") is not None:
+            used_outputs.add((b, p))
+
+    for ref in spec.params:
+        b, p = parse_ref(ref)
+        if check_ref(b, p, "in", f"parameter {ref!r}") is None:
+            continue
+        if (b, p) in driven:
+            problems.append(f"parameter {ref!r}: the input is driven by {driven[(b, p)]}")
+
+    for name in spec.blocks:
+        for pname, port in outs[name].items():
+            if not port.diagnostic and (name, pname) not in used_outputs:
+                problems.append(f"unused output {name}.{pname} (connect it, expose it, or mark it diagnostic)")
+
+    order: tuple[str, ...] = ()
+    if not problems:
+        order = _order(spec, ins, outs, problems)
+    if problems:
+        raise WiringError(problems)
+    return CompiledGraph(spec, order, ins, outs, frozenset(driven))
+
+
+def _order(
+    spec: GraphSpec, ins: dict[str, dict[str, Port]], outs: dict[str, dict[str, Port]], problems: list[str]
+) -> tuple[str, ...]:
+    """Topological order over same-scan connections (Kahn); cycles are reported with their ports."""
+    same_scan = [c for c in spec.connections if not outs[c.src][c.src_port].next_scan]
+    succ: dict[str, set[str]] = {b: set() for b in spec.blocks}
+    indeg: dict[str, int] = dict.fromkeys(spec.blocks, 0)
+    for c in same_scan:
+        if c.dst not in succ[c.src]:
+            succ[c.src].add(c.dst)
+            indeg[c.dst] += 1
+    # Keep the configuration's block order among independent blocks: deterministic and readable.
+    pos = {b: i for i, b in enumerate(spec.blocks)}
+    ready = sorted((b for b, d in indeg.items() if d == 0), key=pos.__getitem__)
+    order: list[str] = []
+    while ready:
+        b = ready.pop(0)
+        order.append(b)
+        for d in sorted(succ[b], key=pos.__getitem__):
+            indeg[d] -= 1
+            if indeg[d] == 0:
+                ready.append(d)
+                ready.sort(key=pos.__getitem__)
+    if len(order) == len(spec.blocks):
+        return tuple(order)
+    stuck = {b for b in spec.blocks if b not in order}
+    cycle = _find_cycle(stuck, same_scan)
+    algebraic = _port_cycle(cycle, spec)
+    if algebraic:
+        problems.append("algebraic loop: " + " -> ".join(algebraic))
+    else:
+        path = " -> ".join(str(c) for c in cycle)
+        problems.append(
+            f"cycle between blocks {path}: blocks run once per scan, so break it with a next_scan output"
+        )
+    return ()
+
+
+def _find_cycle(stuck: set[str], conns: list[Connection]) -> list[Connection]:
+    edges = [c for c in conns if c.src in stuck and c.dst in stuck]
+    start = min(stuck)
+    path: list[Connection] = []
+    seen: dict[str, int] = {}
+    node = start
+    while node not in seen:
+        seen[node] = len(path)
+        nxt = next(c for c in edges if c.src == node)
+        path.append(nxt)
+        node = nxt.dst
+    return path[seen[node] :]
+
+
+def _port_cycle(cycle: list[Connection], spec: GraphSpec) -> list[str]:
+    """If the block cycle also closes through feedthrough paths, the ports on it; else []."""
+    names: list[str] = []
+    for i, c in enumerate(cycle):
+        nxt = cycle[(i + 1) % len(cycle)]
+        blk = spec.blocks[c.dst]
+        if c.dst_port not in blk.FEEDTHROUGH.get(nxt.src_port, ()):
+            return []
+        names += [f"{c.src}.{c.src_port}", f"{c.dst}.{c.dst_port}"]
+    return names

@@ -1,0 +1,273 @@
+"""The standard AWO-DMC loop: its blocks, their wiring and its operator parameters (tags).
+
+::
+
+    plant PV ─► ai ─► dmc ─► awo ─► shift ─► ao ─► plant MV
+                 │     ▲  │    ▲ (u-space limits, next scan)
+                 │   spl  └► yhat ─► peaks ─► weights ─(a, b)─► awo
+                 └────────────────────┘          └──(n)──► shift
+
+``ai`` AnalogInput, ``spl`` SetpointLimiter, ``dmc`` Dmc, ``yhat`` ModelPredictor, ``peaks``
+PeakDetector, ``weights`` WeightUpdater, ``awo`` OutputWeighting, ``shift`` DeadTimeShifter, ``ao``
+OutputLimiter. Block names are prefixed with the loop tag, so many loops share one graph.
+
+:data:`TAGS` maps each operator parameter (Foundation Fieldbus names) to the block inputs it sets —
+OUT_HI_LIM, for example, sets both the weighting (which maps it into the DMC's units) and the final
+output limiter — and each read-only parameter to the block output it shows.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from blocks import modes
+from blocks.analog_input import AnalogInput
+from blocks.base import Block
+from blocks.dead_time_shifter import DeadTimeShifter
+from blocks.dmc import Dmc, QpSolver
+from blocks.model_predictor import ModelPredictor
+from blocks.output_limiter import OutputLimiter
+from blocks.output_weighting import OutputWeighting
+from blocks.peak_detector import PeakDetector
+from blocks.setpoint import SetpointLimiter
+from blocks.step_model import FloatArray
+from blocks.weight_updater import WeightUpdater
+from runtime.graph import Connection, GraphSpec, IoInput
+
+
+@dataclass(frozen=True)
+class AwoParams:
+    """Parameters of the adaptive layer (ALGORITHM.md §2–3)."""
+
+    enable: bool = True
+    a_lo: float = 0.05
+    a_hi: float = 5.0
+    b_lo: float = 0.1
+    b_hi: float = 3.0
+    max_step: float = 0.6
+    b_enable: bool = False
+    n_enable: bool = True
+    n_max: int = 60
+    converge_tol: float = 0.05
+    overshoot_limit: float = 0.05
+    guard_overshoot: float = 0.03
+    guard_iae: float = 0.15
+    window_s: float | None = None
+    smooth_n: int = 3
+    onset_threshold: float = 0.001
+    peak_threshold: float = 0.002
+    prominence: float = 0.1
+    second_peak_min: float = 0.15
+    noise_factor: float = 4.0
+
+
+@dataclass(frozen=True)
+class LoopParams:
+    """Everything one loop needs, as plain values (configs/ turns YAML into this)."""
+
+    ts_s: float
+    step_response: FloatArray
+    p: int
+    m: int
+    move_suppression: float = 1.0
+    output_weight: float = 1.0
+    out_init: float = 0.0
+    sp_init: float = math.nan
+    pv_lo: float = -math.inf
+    pv_hi: float = math.inf
+    out_hi_lim: float = math.inf
+    out_lo_lim: float = -math.inf
+    out_rate_up: float = 0.0
+    out_rate_dn: float = 0.0
+    sp_hi_lim: float = math.inf
+    sp_lo_lim: float = -math.inf
+    sp_rate_up: float = 0.0
+    sp_rate_dn: float = 0.0
+    mode_target: int = modes.AUTO
+    awo: AwoParams = field(default_factory=AwoParams)
+
+
+Access = Literal["operator", "read"]
+
+
+@dataclass(frozen=True)
+class TagDef:
+    """One loop parameter as operators see it: what it shows and what a write sets."""
+
+    name: str
+    kind: str
+    shows: str
+    sets: tuple[str, ...] = ()
+    unit_of: Literal["pv", "out", "none", "per_s_out", "per_s_pv"] = "none"
+    doc: str = ""
+
+
+TAGS: tuple[TagDef, ...] = (
+    TagDef("PV", "real", "ai.pv", unit_of="pv", doc="process value"),
+    TagDef("SP", "real", "spl.sp", ("spl.sp_target",), "pv", "working setpoint; write sets the target"),
+    TagDef("SP_TARGET", "real", "spl.sp_goal", unit_of="pv", doc="setpoint target within limits"),
+    TagDef("OUT", "real", "ao.out", ("awo.out_man",), "out", "output to the plant; writable in MAN"),
+    TagDef("MODE_BLK.TARGET", "int", "dmc.mode_target", ("dmc.mode_target",), doc="target mode"),
+    TagDef("MODE_BLK.ACTUAL", "int", "dmc.mode_actual", doc="actual mode"),
+    TagDef("SP_HI_LIM", "real", "spl.sp_hi_lim", ("spl.sp_hi_lim",), "pv"),
+    TagDef("SP_LO_LIM", "real", "spl.sp_lo_lim", ("spl.sp_lo_lim",), "pv"),
+    TagDef("SP_RATE_UP", "real", "spl.sp_rate_up", ("spl.sp_rate_up",), "per_s_pv", "0 = no ramp"),
+    TagDef("SP_RATE_DN", "real", "spl.sp_rate_dn", ("spl.sp_rate_dn",), "per_s_pv", "0 = no ramp"),
+    TagDef("OUT_HI_LIM", "real", "ao.hi", ("awo.out_hi_lim", "ao.hi"), "out"),
+    TagDef("OUT_LO_LIM", "real", "ao.lo", ("awo.out_lo_lim", "ao.lo"), "out"),
+    TagDef("OUT_RATE_UP", "real", "ao.rate_up", ("awo.out_rate_up", "ao.rate_up"), "per_s_out", "0 = none"),
+    TagDef("OUT_RATE_DN", "real", "ao.rate_dn", ("awo.out_rate_dn", "ao.rate_dn"), "per_s_out", "0 = none"),
+    TagDef("ADAPT_ENABLE", "bool", "weights.adapt_enable", ("weights.adapt_enable",)),
+    TagDef("YHAT", "real", "yhat.yhat", unit_of="pv", doc="nominal model output"),
+    TagDef("U", "real", "dmc.out", unit_of="out", doc="DMC output before weighting"),
+    TagDef("UP", "real", "awo.up", unit_of="out", doc="weighted output before the shift"),
+    TagDef("A", "real", "weights.a"),
+    TagDef("B", "real", "weights.b"),
+    TagDef("N", "int", "weights.n"),
+    TagDef("ADAPT_STATE", "int", "weights.adapt_state"),
+    TagDef("ADAPT_REASON", "int", "weights.reason"),
+    TagDef("UPDATE_COUNT", "int", "weights.update_count"),
+    TagDef("A_RATIO", "real", "weights.a_ratio"),
+    TagDef("DEAD_TIME_HINT", "int", "weights.dead_time_hint"),
+    TagDef("YP", "real", "peaks.yp", doc="y′"),
+    TagDef("YHATP", "real", "peaks.yhatp", doc="ŷ′"),
+    TagDef("BIAS", "real", "dmc.bias", unit_of="pv"),
+)
+
+
+def default_window_s(step_response: FloatArray, ts_s: float) -> float:
+    """Detection window: the model's 99 % settling time (dead time included)."""
+    s = np.asarray(step_response, dtype=float)
+    final = float(s[-1])
+    outside = np.nonzero(np.abs(s - final) > 0.01 * abs(final))[0]
+    n = int(outside[-1]) + 2 if outside.size else 1
+    return n * ts_s
+
+
+def build_loop(tag: str, lp: LoopParams, qp_solver: QpSolver | None = None) -> GraphSpec:
+    """The blocks, connections, parameters and I/O of one AWO-DMC loop, names prefixed ``tag_``."""
+    awo = lp.awo
+    window_s = awo.window_s if awo.window_s is not None else default_window_s(lp.step_response, lp.ts_s)
+    blocks: dict[str, Block[Any]] = {
+        "ai": AnalogInput(lp.pv_lo, lp.pv_hi),
+        "spl": SetpointLimiter(lp.ts_s, lp.sp_init),
+        "dmc": Dmc(lp.step_response, lp.ts_s, lp.p, lp.m, lp.move_suppression, lp.output_weight, lp.out_init, qp_solver),
+        "yhat": ModelPredictor(lp.step_response, lp.out_init),
+        "peaks": PeakDetector(
+            lp.ts_s,
+            window_s,
+            smooth_n=awo.smooth_n,
+            onset_threshold=awo.onset_threshold,
+            peak_threshold=awo.peak_threshold,
+            prominence=awo.prominence,
+            second_peak_min=awo.second_peak_min,
+            noise_factor=awo.noise_factor,
+        ),
+        "weights": WeightUpdater(
+            a_lo=awo.a_lo,
+            a_hi=awo.a_hi,
+            b_lo=awo.b_lo,
+            b_hi=awo.b_hi,
+            max_step=awo.max_step,
+            b_enable=awo.b_enable,
+            n_enable=awo.n_enable,
+            n_max=awo.n_max,
+            converge_tol=awo.converge_tol,
+            overshoot_limit=awo.overshoot_limit,
+            guard_overshoot=awo.guard_overshoot,
+            guard_iae=awo.guard_iae,
+        ),
+        "awo": OutputWeighting(lp.ts_s, lp.out_init),
+        "shift": DeadTimeShifter(awo.n_max, lp.out_init),
+        "ao": OutputLimiter(lp.ts_s, lp.out_init),
+    }
+    wiring = [
+        "ai.pv -> dmc.pv",
+        "ai.pv_status -> dmc.pv_status",
+        "ai.pv -> yhat.y_init",
+        "ai.pv -> peaks.y",
+        "ai.pv_status -> peaks.y_status",
+        "ai.pv_status -> weights.pv_status",
+        "spl.sp -> dmc.sp",
+        "spl.sp_goal -> peaks.sp",
+        "dmc.out -> yhat.u",
+        "dmc.out -> awo.u",
+        "dmc.in_auto -> awo.in_auto",
+        "dmc.in_auto -> weights.in_auto",
+        "dmc.in_auto -> shift.enable",
+        "dmc.limited -> weights.limited",
+        "yhat.yhat -> peaks.yhat",
+        "peaks.sp_change -> awo.sp_change",
+        "weights.a -> awo.a",
+        "weights.b -> awo.b",
+        "weights.n -> shift.n",
+        "awo.up -> shift.x",
+        "awo.u_hi_lim -> dmc.out_hi_lim",
+        "awo.u_lo_lim -> dmc.out_lo_lim",
+        "awo.u_rate_up -> dmc.out_rate_up",
+        "awo.u_rate_dn -> dmc.out_rate_dn",
+        "awo.u_man -> dmc.out_man",
+        "shift.y -> ao.x",
+    ]
+    for port in (
+        "sp_change", "valid", "onsets", "n_detected", "first_peak", "y1", "yhat1", "second_peak",
+        "y2", "yhat2", "done", "complete", "direction", "overshoot", "iae", "diverging",
+    ):
+        wiring.append(f"peaks.{port} -> weights.{port}")
+    sp0 = lp.sp_init
+    params: dict[str, Any] = {
+        "spl.sp_target": sp0,
+        "spl.sp_hi_lim": lp.sp_hi_lim,
+        "spl.sp_lo_lim": lp.sp_lo_lim,
+        "spl.sp_rate_up": lp.sp_rate_up,
+        "spl.sp_rate_dn": lp.sp_rate_dn,
+        "dmc.mode_target": lp.mode_target,
+        "awo.out_hi_lim": lp.out_hi_lim,
+        "awo.out_lo_lim": lp.out_lo_lim,
+        "awo.out_rate_up": lp.out_rate_up,
+        "awo.out_rate_dn": lp.out_rate_dn,
+        "ao.hi": lp.out_hi_lim,
+        "ao.lo": lp.out_lo_lim,
+        "ao.rate_up": lp.out_rate_up,
+        "ao.rate_dn": lp.out_rate_dn,
+        "weights.adapt_enable": awo.enable,
+    }
+
+    def q(ref: str) -> str:
+        return f"{tag}_{ref}"
+
+    conns = []
+    for w in wiring:
+        c = Connection.parse(w)
+        conns.append(Connection(f"{tag}_{c.src}", c.src_port, f"{tag}_{c.dst}", c.dst_port))
+    return GraphSpec(
+        blocks={f"{tag}_{n}": b for n, b in blocks.items()},
+        connections=conns,
+        params={q(k): v for k, v in params.items()},
+        io_inputs={f"{tag}.pv": IoInput(q("ai.raw"), q("ai.raw_status"))},
+        io_outputs={f"{tag}.mv": q("ao.out")},
+        exposed=set(),
+    )
+
+
+def merge(specs: list[GraphSpec]) -> GraphSpec:
+    """One graph from several loops (their names are already distinct)."""
+    out = GraphSpec(blocks={}, connections=[])
+    for s in specs:
+        out.blocks.update(s.blocks)
+        out.connections.extend(s.connections)
+        out.params.update(s.params)
+        out.io_inputs.update(s.io_inputs)
+        out.io_outputs.update(s.io_outputs)
+        out.exposed |= s.exposed
+    return out
+
+
+def tag_ref(tag: str, ref: str) -> tuple[str, str]:
+    """``("FIC101", "dmc.out")`` → ``("FIC101_dmc", "out")``."""
+    b, _, p = ref.partition(".")
+    return f"{tag}_{b}", p
