@@ -7,6 +7,8 @@ settling time:
   ``smooth_n`` samples, i.e. y′(k) = (y(k) − y(k−n))/(n·Ts)·sgn(Δr); the same for ŷ′. Smoothing
   both the same way delays both equally, so ratios and onset differences are unbiased.
 - onset: the first sample whose derivative exceeds the onset threshold; n = onset(ŷ′) − onset(y′).
+  With measurement noise (a non-zero noise estimate) the onset of y′ is uncertain by a sample, so
+  a difference of ±1 is reported as 0.
 - first peak: the first local maximum above the peak threshold, confirmed once the derivative has
   fallen below the running maximum by the prominence. Each signal's peak is taken at its own time.
 - second peak: after a trough, the next local maximum of the same sign, counted when it exceeds
@@ -54,6 +56,7 @@ overshoot   real   its overshoot, fraction of |Δr|
 iae         real   its IAE divided by |Δr| (seconds)
 diverging   bool   the error envelope is growing (pulse)
 noise       real   estimated standard deviation of y′ (per second)
+…_k         int    when onsets and peaks occurred, samples after the change (−1: not yet)
 =========== ====== ==========================================================
 """
 
@@ -80,10 +83,13 @@ class PeakTrack:
     phase: int = 0
     onset: int = _NONE
     cand: float = -math.inf
+    cand_k: int = _NONE
     peak1: float = math.nan
+    peak1_k: int = _NONE
     trough: float = math.inf
     rising: bool = False
     peak2: float = math.nan
+    peak2_k: int = _NONE
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,6 +169,12 @@ class PeakDetector:
         Port("iae", "real", "s", doc="IAE / |Δr|"),
         Port("diverging", "bool", doc="error envelope growing (pulse)"),
         Port("noise", "real", "1/s", doc="estimated std of y′", diagnostic=True),
+        Port("y_onset_k", "int", doc="onset of y′, samples after the change (−1: none)", diagnostic=True),
+        Port("yhat_onset_k", "int", doc="onset of ŷ′, samples after the change", diagnostic=True),
+        Port("y1_k", "int", doc="first peak of y′, samples after the change", diagnostic=True),
+        Port("yhat1_k", "int", doc="first peak of ŷ′, samples after the change", diagnostic=True),
+        Port("y2_k", "int", doc="second peak of y′, samples after the change", diagnostic=True),
+        Port("yhat2_k", "int", doc="second peak of ŷ′, samples after the change", diagnostic=True),
     )
     _ALL: ClassVar[tuple[str, ...]] = tuple(p.name for p in INPUTS)
     FEEDTHROUGH: ClassVar[dict[str, tuple[str, ...]]] = dict.fromkeys((p.name for p in OUTPUTS), _ALL)
@@ -339,14 +351,18 @@ class PeakDetector:
                 "yhatp": yhatp,
                 "active": st.active,
                 "valid": st.valid,
-                "n_detected": (st.tyhat.onset - st.ty.onset)
-                if st.ty.onset != _NONE and st.tyhat.onset != _NONE
-                else 0,
+                "n_detected": self._onset_difference(st, noise),
                 "y1": st.ty.peak1,
                 "yhat1": st.tyhat.peak1,
                 "y2": st.ty.peak2,
                 "yhat2": st.tyhat.peak2,
                 "noise": noise,
+                "y_onset_k": st.ty.onset,
+                "yhat_onset_k": st.tyhat.onset,
+                "y1_k": st.ty.peak1_k,
+                "yhat1_k": st.tyhat.peak1_k,
+                "y2_k": st.ty.peak2_k,
+                "yhat2_k": st.tyhat.peak2_k,
             }
         )
         out.setdefault("complete", False)
@@ -355,6 +371,13 @@ class PeakDetector:
         out.setdefault("iae", st.iae)
         new = replace(st, y_hist=y_hist, yhat_hist=yhat_hist, sp_last=sp_last, noise_var=noise_var)
         return out, new
+
+    @staticmethod
+    def _onset_difference(st: PeakDetectorState, noise: float) -> int:
+        if st.ty.onset == _NONE or st.tyhat.onset == _NONE:
+            return 0
+        n = st.tyhat.onset - st.ty.onset
+        return 0 if noise > 0.0 and abs(n) <= 1 else n
 
     def _metrics(self, st: PeakDetectorState, complete: bool) -> Outputs:
         return {"complete": complete, "direction": st.direction, "overshoot": st.overshoot, "iae": st.iae}
@@ -367,9 +390,9 @@ class PeakDetector:
                 return t
         if t.phase == 1:
             if v > t.cand:
-                return replace(t, cand=v)
+                return replace(t, cand=v, cand_k=k)
             if t.cand > st.thr_peak and v < t.cand - max(self.prominence * t.cand, st.prom):
-                return replace(t, phase=2, peak1=t.cand, cand=-math.inf, trough=v, rising=False)
+                return replace(t, phase=2, peak1=t.cand, peak1_k=t.cand_k, cand=-math.inf, trough=v, rising=False)
             return t
         if t.phase == 2:
             prom = max(self.prominence * t.peak1, st.prom)
@@ -377,13 +400,13 @@ class PeakDetector:
                 if v < t.trough:
                     return replace(t, trough=v)
                 if v > t.trough + prom:
-                    return replace(t, rising=True, cand=v)
+                    return replace(t, rising=True, cand=v, cand_k=k)
                 return t
             if v > t.cand:
-                return replace(t, cand=v)
+                return replace(t, cand=v, cand_k=k)
             if v < t.cand - prom:
                 if t.cand > self.second_peak_min * t.peak1:
-                    return replace(t, phase=3, peak2=t.cand)
+                    return replace(t, phase=3, peak2=t.cand, peak2_k=t.cand_k)
                 return replace(t, rising=False, trough=v, cand=-math.inf)
         return t
 

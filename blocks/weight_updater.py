@@ -2,10 +2,23 @@
 
 ALGORITHM.md §2–4:
 
-- **a** (eq. 14): a_ratio = ŷ′(first peak)/y′(first peak), applied online as soon as both first
-  peaks are known. **b** (eq. 15, off by default): b_ratio = y′(second peak)/ŷ′(second peak),
-  only in a transient where a was already in effect. Updates are multiplicative, each ratio clamped
-  to [1 − max_step, 1 + max_step], and the weights to their bounds.
+- **a** (eq. 14): a_ratio = ŷ′(first peak)/y′(first peak). **b** (eq. 15, off by default):
+  b_ratio = y′(second peak)/ŷ′(second peak), only in a transient where a was already in effect.
+  Updates are multiplicative, each ratio clamped to [1 − max_step, 1 + max_step], and the weights
+  to their bounds.
+- **when an update applies**: online, inside the transient, as soon as it is known *and* the
+  transient is going badly (overshoot beyond ``overshoot_limit``, or the error envelope growing) —
+  this is the paper's online update that saves an unstable first transient. A transient that is
+  going well gets its update *staged* at its end and applied at the next setpoint change, where
+  the weighting captures new references (a weight changed in a settled loop would bump the
+  output by (a_new − a_old)·Δ). This departs from ALGORITHM.md §2 ("applied as
+  soon as both first peaks are seen") for a measured reason: on the paper's sim_b an online update
+  inside a transient that was within the limit weakened the DMC's braking (overshoot 2.6 % → 8 %)
+  and left the guard only that contaminated transient as its baseline, so the loop ended with 65 %
+  more IAE than plain DMC unnoticed. Applied at the end, the transient is a clean baseline.
+- **nothing to gain**: a transient that ended within ``overshoot_limit`` whose proposal would only
+  lower the loop gain (a_ratio < 1, no dead-time change) stops adaptation: the overshoot is already
+  acceptable (the paper's sim_b rule). A sluggish loop (a_ratio > 1) is still sped up.
 - **n**: the onset difference onset(ŷ′) − onset(y′) is added to n (the plant input is delayed when
   the plant leads). A negative difference with n = 0 means the model's dead time is too *short*;
   delaying the plant input cannot fix that, so n stays and ``dead_time_hint`` reports the samples
@@ -16,9 +29,10 @@ ALGORITHM.md §2–4:
   transient is abandoned (state FROZEN, reason given) and learning resumes at the next setpoint
   change. The operator's freeze latches until re-armed; reset restores a = b = 1, n = 0.
 - **do no harm**: every update is checked against the next complete transient in the same
-  direction. If its overshoot grew by more than ``guard_overshoot`` (fraction of |Δr|) or its IAE by
-  more than ``guard_iae`` (relative), the weights roll back to those before the update and
-  adaptation freezes (ROLLED_BACK, reason ``worse``). A growing error envelope (``diverging``)
+  direction. If its overshoot grew by more than ``guard_overshoot`` (fraction of |Δr|) to beyond
+  ``overshoot_limit``, or its IAE by more than ``guard_iae`` (relative), the weights roll back to
+  those before the update (staged for the next setpoint change) and adaptation freezes
+  (ROLLED_BACK, reason ``worse``). A growing error envelope (``diverging``)
   rolls back at once to the last validated weights (plain DMC if none).
 
 Inputs that come from the DMC (``in_auto``, ``limited``) are read as of the same scan; they only
@@ -116,11 +130,15 @@ class WeightUpdaterState:
     b_ratio: float = math.nan
     dead_time_hint: int = 0
     # The running transient.
+    proposal: Weights | None = None
+    staged: Weights | None = None
+    online: bool = False
     learning: bool = False
     updated_here: bool = False
     before_here: Weights = (1.0, 1.0, 0)
     a_in_effect: bool = False
     ratios_ok: bool = True
+    peak_seen: bool = False
     measured: bool = False
     ever_updated: bool = False
     pending: tuple[PendingCheck, ...] = field(default_factory=tuple)
@@ -245,7 +263,7 @@ class WeightUpdater:
 
         # The guard runs even when learning is stopped: a converged update may still prove harmful.
         if inputs["diverging"] and self._weights(st) != st.last_good:
-            st = self._roll_back(st, st.last_good, R_DIVERGING)
+            st = self._roll_back(st, st.last_good, R_DIVERGING, now=True)
             return self._outputs(st), st
         if inputs["done"]:
             st = self._transient_done(st, inputs)
@@ -259,6 +277,9 @@ class WeightUpdater:
         elif inputs["limited"]:
             inhibit = R_LIMITED
 
+        if inputs["sp_change"] and st.staged is not None:
+            a, b, n = st.staged
+            st = replace(st, a=a, b=b, n=n, staged=None)
         if inputs["sp_change"] and not latched:
             learning = bool(inputs["valid"]) and st.adapt_state != CONVERGED and inhibit == R_NONE
             measuring = bool(inputs["valid"]) and inhibit == R_NONE
@@ -267,9 +288,12 @@ class WeightUpdater:
                 learning=learning,
                 measured=measuring,
                 updated_here=False,
+                proposal=None,
+                online=False,
                 before_here=self._weights(st),
-                a_in_effect=st.update_count > 0,
+                a_in_effect=st.ever_updated,
                 ratios_ok=True,
+                peak_seen=False,
                 adapt_state=WAITING if learning else st.adapt_state,
                 reason=R_NONE if learning else st.reason,
             )
@@ -285,53 +309,61 @@ class WeightUpdater:
     # --- the running transient -------------------------------------------------------------
 
     def _learn(self, st: WeightUpdaterState, inputs: Inputs) -> WeightUpdaterState:
-        a, b, n = st.a, st.b, st.n
-        changed = False
+        a, b, n = st.proposal if st.proposal is not None else self._weights(st)
         hint = st.dead_time_hint
+        ratios_ok = st.ratios_ok
+        a_ratio, b_ratio = st.a_ratio, st.b_ratio
         if inputs["onsets"] and self.n_enable:
             dn = int(inputs["n_detected"])
-            if dn != 0 and st.learning:
-                new_n = min(max(n + dn, 0), self.n_max)
+            if dn != 0:
+                ratios_ok = False
                 if dn < 0 and n + dn < 0:
                     hint = -(n + dn)
-                if new_n != n:
-                    n, changed = new_n, True
-            if dn != 0:
-                st = replace(st, ratios_ok=False)
+                n = min(max(n + dn, 0), self.n_max)
         if inputs["first_peak"]:
+            st = replace(st, peak_seen=True)
             y1 = float(inputs["y1"])
             yhat1 = float(inputs["yhat1"])
             if y1 > 0.0 and yhat1 > 0.0:
-                ratio = yhat1 / y1
-                ok = abs(ratio - 1.0) <= self.converge_tol
-                st = replace(st, a_ratio=ratio, ratios_ok=st.ratios_ok and ok)
-                if st.learning and not ok:
-                    a = self._clamp(a * self._limit_ratio(ratio), self.a_lo, self.a_hi)
-                    changed = changed or a != st.a
+                a_ratio = yhat1 / y1
+                if abs(a_ratio - 1.0) > self.converge_tol:
+                    ratios_ok = False
+                    a = self._clamp(a * self._limit_ratio(a_ratio), self.a_lo, self.a_hi)
         if inputs["second_peak"] and self.b_enable:
             y2 = float(inputs["y2"])
             yhat2 = float(inputs["yhat2"])
             if y2 > 0.0 and yhat2 > 0.0 and (st.a_in_effect or st.updated_here):
-                ratio = y2 / yhat2
-                ok = abs(ratio - 1.0) <= self.converge_tol
-                st = replace(st, b_ratio=ratio, ratios_ok=st.ratios_ok and ok)
-                if st.learning and not ok:
-                    b = self._clamp(b * self._limit_ratio(ratio), self.b_lo, self.b_hi)
-                    changed = changed or b != st.b
-        st = replace(st, dead_time_hint=hint)
-        if changed:
-            st = replace(
-                st,
-                a=a,
-                b=b,
-                n=n,
-                updated_here=True,
-                ever_updated=True,
-                update_count=st.update_count + 1,
-                adapt_state=UPDATED,
-                reason=R_NONE,
-            )
+                b_ratio = y2 / yhat2
+                if abs(b_ratio - 1.0) > self.converge_tol:
+                    ratios_ok = False
+                    b = self._clamp(b * self._limit_ratio(b_ratio), self.b_lo, self.b_hi)
+        proposal = (a, b, n) if (a, b, n) != self._weights(st) else None
+        st = replace(st, dead_time_hint=hint, ratios_ok=ratios_ok, a_ratio=a_ratio, b_ratio=b_ratio,
+                     proposal=proposal if st.learning else None)
+        if not st.learning or st.proposal is None:
+            return st
+        going_badly = float(inputs["overshoot"]) > self.overshoot_limit or bool(inputs["diverging"])
+        if st.online or going_badly:
+            st = self._apply(replace(st, online=True), now=True)
         return st
+
+    def _apply(self, st: WeightUpdaterState, now: bool) -> WeightUpdaterState:
+        if st.proposal is None:
+            return st
+        a, b, n = st.proposal if now else (st.a, st.b, st.n)
+        return replace(
+            st,
+            a=a,
+            b=b,
+            n=n,
+            staged=None if now else st.proposal,
+            proposal=None,
+            updated_here=True,
+            ever_updated=True,
+            update_count=st.update_count + 1,
+            adapt_state=UPDATED,
+            reason=R_NONE,
+        )
 
     def _transient_done(self, st: WeightUpdaterState, inputs: Inputs) -> WeightUpdaterState:
         complete = bool(inputs["complete"])
@@ -339,27 +371,35 @@ class WeightUpdater:
         overshoot = float(inputs["overshoot"])
         iae = float(inputs["iae"])
         if not st.measured:
-            return replace(st, learning=False)
+            return replace(st, learning=False, proposal=None)
+        if st.learning and st.proposal is not None:
+            a_new, _, n_new = st.proposal
+            lowers_only = a_new <= st.a and n_new == st.n
+            if complete and overshoot <= self.overshoot_limit and lowers_only:
+                st = replace(st, proposal=None, learning=False, measured=False)
+                return replace(st, adapt_state=CONVERGED, reason=R_OVERSHOOT_OK)
+            # Staged for the next setpoint change: this transient stays the guard's clean baseline.
+            st = self._apply(st, now=False)
         pending = st.pending
         if complete:
             # Check the oldest pending update of this direction against this transient.
             for i, chk in enumerate(pending):
                 if chk.direction != direction:
                     continue
-                worse = overshoot > chk.overshoot + self.guard_overshoot or iae > chk.iae * (1.0 + self.guard_iae)
-                if worse:
-                    return self._roll_back(st, chk.before, R_WORSE)
+                worse_os = overshoot > chk.overshoot + self.guard_overshoot and overshoot > self.overshoot_limit
+                if worse_os or iae > chk.iae * (1.0 + self.guard_iae):
+                    return self._roll_back(st, chk.before, R_WORSE, now=False)
                 pending = pending[:i] + pending[i + 1 :]
                 break
             if st.updated_here:
                 pending = (*pending, PendingCheck(direction, overshoot, iae, st.before_here))
         last_good = pending[0].before if pending else self._weights(st)
-        st = replace(st, pending=pending, last_good=last_good, learning=False, measured=False)
+        st = replace(st, pending=pending, last_good=last_good, learning=False, measured=False, proposal=None)
         if st.adapt_state == CONVERGED:
             return st
-        if complete and st.ratios_ok and not st.updated_here and not math.isnan(st.a_ratio):
+        if complete and st.ratios_ok and not st.updated_here and st.peak_seen:
             return replace(st, adapt_state=CONVERGED, reason=R_SUPERIMPOSED)
-        if complete and st.ever_updated and overshoot <= self.overshoot_limit:
+        if complete and (st.a_in_effect or st.online) and overshoot <= self.overshoot_limit:
             return replace(st, adapt_state=CONVERGED, reason=R_OVERSHOOT_OK)
         if st.adapt_state in (WAITING, UPDATED):
             return replace(st, adapt_state=IDLE)
@@ -367,13 +407,15 @@ class WeightUpdater:
 
     # --- helpers ---------------------------------------------------------------------------
 
-    def _roll_back(self, st: WeightUpdaterState, to: Weights, reason: int) -> WeightUpdaterState:
-        a, b, n = to
+    def _roll_back(self, st: WeightUpdaterState, to: Weights, reason: int, now: bool) -> WeightUpdaterState:
+        a, b, n = to if now else (st.a, st.b, st.n)
         return replace(
             st,
             a=a,
             b=b,
             n=n,
+            staged=None if now else to,
+            proposal=None,
             adapt_state=ROLLED_BACK,
             reason=reason,
             learning=False,

@@ -115,6 +115,10 @@ class Executor:
         """Value of an output after the last scan."""
         return self.outputs[self._index[block]][port]
 
+    def position(self, block: str) -> int:
+        """Index of a block in the execution order (and in :attr:`outputs` / :attr:`states`)."""
+        return self._index[block]
+
     def state(self, block: str) -> Any:
         """State of a block after the last scan."""
         return self.states[self._index[block]]

@@ -1,0 +1,423 @@
+r"""The field device in simulated time: a :class:`~plant_sim.discrete.DiscretePlant` with I/O effects.
+
+Signal path for the interval :math:`[kT_s, (k+1)T_s)`::
+
+    apply(u) ──> u + w(k) ──> f(.) ──> dead time + G(s) ──> + y_offset ──> + disturbances(kT_s) ──> + n(k)
+                 actuator     input                                        output steps,       measurement
+                 noise        nonlinearity                                 ramps               noise
+                                                                                               = measure()
+
+- :math:`w(k) \sim N(0, \sigma_a^2)` and :math:`n(k) \sim N(0, \sigma_m^2)` are drawn once per sample,
+  whether or not anyone reads them, from two independent child streams of
+  ``numpy.random.default_rng(seed)``. So the sequences depend only on ``seed`` and ``k``: enabling one
+  noise never changes the other's, and calling :meth:`PlantSimulator.measure` twice (or not at all)
+  changes nothing.
+- :meth:`PlantSimulator.apply` never raises on a bad value: like a field device, it ignores a
+  non-finite write, holds the previous input and counts the rejection.
+- :meth:`PlantSimulator.snapshot` / :meth:`PlantSimulator.restore` cover all state including the random
+  generators, so a run split in two equals one run bitwise.
+
+A scan of a controller under test is ``y = sim.measure(); sim.apply(controller(y)); sim.advance()``.
+"""
+
+from __future__ import annotations
+
+import bisect
+import copy
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from plant_sim.discrete import DiscretePlant, PlantState
+from plant_sim.models import PlantModel
+
+_TIME_RTOL = 1e-12
+"""Relative slack when comparing a sample time ``k * ts_s`` with an event time.
+
+``k * ts_s`` is one rounding away from the exact grid time, and may land an ulp below an event time
+meant to coincide with sample ``k``; the slack keeps the event on that sample.
+"""
+
+_NOISE_BLOCK = 256
+"""Normal deviates drawn per generator call: one numpy call per sample would cost more than the plant."""
+
+
+@dataclass(frozen=True, slots=True)
+class StepDisturbance:
+    r"""An output step of ``magnitude`` added for :math:`t \ge t_s`.
+
+    Parameters
+    ----------
+    t_s : time of the step in seconds (simulation time, 0 at construction of the simulator).
+    magnitude : step size in output units.
+    """
+
+    t_s: float
+    magnitude: float
+
+    def __post_init__(self) -> None:
+        for name in ("t_s", "magnitude"):
+            value = getattr(self, name)
+            if not math.isfinite(value):
+                raise ValueError(f"{name} must be finite, got {value!r}")
+
+    def value_at(self, time_s: float) -> float:
+        """The disturbance at ``time_s``: 0 before the step, ``magnitude`` from it on."""
+        active = time_s >= self.t_s - _TIME_RTOL * max(1.0, abs(self.t_s))
+        return self.magnitude if active else 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class RampDisturbance:
+    r"""An output ramp starting at :math:`t_s`, held at its final value after :math:`t_\text{end}`.
+
+    .. math:: d(t) = \text{slope} \cdot (\min(\max(t, t_s), t_\text{end}) - t_s)
+
+    Parameters
+    ----------
+    t_s : start time in seconds.
+    slope_per_s : output units per second.
+    t_end_s : end time in seconds, >= ``t_s``; ``None`` ramps for ever.
+    """
+
+    t_s: float
+    slope_per_s: float
+    t_end_s: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("t_s", "slope_per_s"):
+            value = getattr(self, name)
+            if not math.isfinite(value):
+                raise ValueError(f"{name} must be finite, got {value!r}")
+        if self.t_end_s is not None and not (math.isfinite(self.t_end_s) and self.t_end_s >= self.t_s):
+            raise ValueError(f"t_end_s must be finite and >= t_s={self.t_s!r}, got {self.t_end_s!r}")
+
+    def value_at(self, time_s: float) -> float:
+        """The disturbance at ``time_s``; continuous in time, so no grid slack is needed."""
+        if time_s <= self.t_s:
+            return 0.0
+        end = time_s if self.t_end_s is None else min(time_s, self.t_end_s)
+        return self.slope_per_s * (end - self.t_s)
+
+
+Disturbance = StepDisturbance | RampDisturbance
+
+
+@dataclass(frozen=True, slots=True)
+class PiecewiseLinear:
+    r"""A static input nonlinearity :math:`u_\text{eff} = f(u)` (valve characteristic, dead band, ...).
+
+    Linear interpolation between the points, linear extrapolation of the end segments beyond them.
+
+    Parameters
+    ----------
+    points : ``((u_0, f_0), (u_1, f_1), ...)``, at least two, finite, ``u`` strictly increasing.
+    """
+
+    points: tuple[tuple[float, float], ...]
+    # Derived once, because the simulator evaluates f twice per sample.
+    _xs: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _segments: tuple[tuple[float, float, float], ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        points = tuple((float(x), float(y)) for x, y in self.points)
+        object.__setattr__(self, "points", points)
+        if len(points) < 2:
+            raise ValueError(f"points needs at least two (u, f(u)) pairs, got {points!r}")
+        if not all(math.isfinite(x) and math.isfinite(y) for x, y in points):
+            raise ValueError(f"points must be finite, got {points!r}")
+        for (x0, _), (x1, _) in itertools.pairwise(points):
+            if not x1 > x0:
+                raise ValueError(f"points must have strictly increasing u, got u={x0!r} then u={x1!r}")
+        # Interior breakpoints only: bisecting them picks the segment, the end segments extrapolate.
+        object.__setattr__(self, "_xs", tuple(x for x, _ in points[1:-1]))
+        object.__setattr__(
+            self,
+            "_segments",
+            tuple((x0, y0, (y1 - y0) / (x1 - x0)) for (x0, y0), (x1, y1) in itertools.pairwise(points)),
+        )
+
+    def __call__(self, u: float) -> float:
+        """:math:`f(u)`."""
+        x0, y0, slope = self._segments[bisect.bisect_right(self._xs, u)]
+        return y0 + slope * (u - x0)
+
+
+@dataclass(frozen=True, slots=True)
+class NoiseState:
+    """State of one noise stream: generator state, the current block of deviates and the read index."""
+
+    bit_generator: dict[str, Any]
+    block: tuple[float, ...]
+    index: int
+
+
+class _NoiseStream:
+    """Scaled normal deviates ``std * N(0, 1)``, drawn from ``rng`` in blocks, one per :meth:`draw`."""
+
+    __slots__ = ("_block", "_index", "_rng", "_std")
+
+    def __init__(self, rng: np.random.Generator, std: float) -> None:
+        self._rng = rng
+        self._std = std
+        self._block: tuple[float, ...] = ()
+        self._index = 0
+
+    def draw(self) -> float:
+        i = self._index
+        if i == len(self._block):
+            self._block = tuple((self._std * self._rng.standard_normal(_NOISE_BLOCK)).tolist())
+            i = 0
+        self._index = i + 1
+        return self._block[i]
+
+    def snapshot(self) -> NoiseState:
+        return NoiseState(copy.deepcopy(dict(self._rng.bit_generator.state)), self._block, self._index)
+
+    def restore(self, state: NoiseState) -> None:
+        self._rng.bit_generator.state = copy.deepcopy(state.bit_generator)
+        self._block = state.block
+        self._index = state.index
+
+
+@dataclass(frozen=True, slots=True)
+class SimulatorSnapshot:
+    """Everything a :class:`PlantSimulator` needs to continue exactly; a plain immutable value.
+
+    Parameters
+    ----------
+    k : sample index.
+    u : held (commanded) input.
+    rejected_input_count : non-finite writes ignored so far.
+    plant : state of the discrete plant.
+    measurement_noise, actuator_noise : stream states, ``None`` for a disabled noise.
+    measurement_noise_now, actuator_noise_now : the deviates drawn for sample ``k``.
+    """
+
+    k: int
+    u: float
+    rejected_input_count: int
+    plant: PlantState
+    measurement_noise: NoiseState | None
+    actuator_noise: NoiseState | None
+    measurement_noise_now: float
+    actuator_noise_now: float
+
+
+def _require_std(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+
+
+class PlantSimulator:
+    r"""A plant as a field device on a fixed sample grid, in simulated time.
+
+    Sample :math:`k` is the instant :math:`t = kT_s`. Within it, :meth:`measure` reads
+    :math:`y(k)` and :meth:`apply` sets the input held over :math:`[kT_s, (k+1)T_s)`; :meth:`advance`
+    integrates that interval exactly and moves to :math:`k + 1`. See the module docstring for the signal
+    path.
+
+    .. math::
+
+        y_m(k) = y_\text{offset} + \left[G(s)\, f(u + w)\right](kT_s) + \textstyle\sum_j d_j(kT_s) + n(k)
+
+    Parameters
+    ----------
+    model : the continuous plant.
+    ts_s : sample time in seconds, > 0.
+    u0 : initial input; the plant starts at rest there (:math:`y = y_\text{offset} + G(0) f(u_0)`).
+    y_offset : output at zero effective input in steady state.
+    measurement_noise_std : standard deviation of the additive measurement noise :math:`n(k)`.
+    actuator_noise_std : standard deviation of the actuator noise :math:`w(k)` added to the input.
+    disturbances : output disturbances, summed.
+    input_nonlinearity : static :math:`f`, applied after the actuator noise; ``None`` is the identity.
+    seed : seed of ``numpy.random.default_rng``; the two noises use independent child streams.
+    """
+
+    __slots__ = (
+        "_act",
+        "_dist_now",
+        "_disturbances",
+        "_k",
+        "_meas",
+        "_n_now",
+        "_nonlinearity",
+        "_plant",
+        "_rejected",
+        "_u",
+        "_u_eff",
+        "_w_now",
+    )
+
+    def __init__(
+        self,
+        model: PlantModel,
+        ts_s: float,
+        *,
+        u0: float = 0.0,
+        y_offset: float = 0.0,
+        measurement_noise_std: float = 0.0,
+        actuator_noise_std: float = 0.0,
+        disturbances: Sequence[StepDisturbance | RampDisturbance] = (),
+        input_nonlinearity: PiecewiseLinear | None = None,
+        seed: int = 0,
+    ) -> None:
+        if not math.isfinite(u0):
+            raise ValueError(f"u0 must be finite, got {u0!r}")
+        _require_std("measurement_noise_std", measurement_noise_std)
+        _require_std("actuator_noise_std", actuator_noise_std)
+        self._plant = DiscretePlant(model, ts_s, y_offset=y_offset)
+        self._disturbances = tuple(disturbances)
+        self._nonlinearity = input_nonlinearity
+        rng_meas, rng_act = np.random.default_rng(seed).spawn(2)
+        # A disabled noise draws nothing: its stream would only cost time, and it is independent anyway.
+        self._meas = _NoiseStream(rng_meas, measurement_noise_std) if measurement_noise_std > 0.0 else None
+        self._act = _NoiseStream(rng_act, actuator_noise_std) if actuator_noise_std > 0.0 else None
+        self._u = float(u0)
+        self._rejected = 0
+        self._k = 0
+        self._plant.initialise(self._shape(self._u))
+        self._n_now = 0.0
+        self._w_now = 0.0
+        self._u_eff = 0.0
+        self._dist_now = 0.0
+        self._begin_sample()
+
+    # -- description -------------------------------------------------------------------------------
+
+    @property
+    def plant(self) -> DiscretePlant:
+        """The discretised plant (read it, do not step it: the simulator owns its state)."""
+        return self._plant
+
+    @property
+    def ts_s(self) -> float:
+        """Sample time in seconds."""
+        return self._plant.ts_s
+
+    @property
+    def k(self) -> int:
+        """Sample index."""
+        return self._k
+
+    @property
+    def t_s(self) -> float:
+        """Simulation time :math:`kT_s` in seconds."""
+        return self._k * self._plant.ts_s
+
+    @property
+    def u(self) -> float:
+        """The held (commanded) input, before actuator noise and nonlinearity."""
+        return self._u
+
+    @property
+    def u_effective(self) -> float:
+        """The input the plant sees over the current interval: :math:`f(u + w(k))`."""
+        return self._u_eff
+
+    @property
+    def rejected_input_count(self) -> int:
+        """How many non-finite writes :meth:`apply` has ignored."""
+        return self._rejected
+
+    # -- per sample ---------------------------------------------------------------------------------
+
+    def measure(self) -> float:
+        """The measured output :math:`y_m(k)`: true output plus this sample's measurement noise.
+
+        Calling it twice in a sample returns the same value; the noise is drawn per sample, not per call.
+        (Only a biproper plant without dead time reacts within the sample to an :meth:`apply`.)
+        """
+        return self._plant.output(self._u_eff) + self._dist_now + self._n_now
+
+    def true_output(self) -> float:
+        """The noise-free output at :math:`kT_s`, disturbances included."""
+        return self._plant.output(self._u_eff) + self._dist_now
+
+    def apply(self, u: float) -> None:
+        """Hold ``u`` over the coming interval :math:`[kT_s, (k+1)T_s)` (and after, until the next write).
+
+        A non-finite ``u`` is ignored: the previous input stays and :attr:`rejected_input_count` grows.
+        """
+        if not math.isfinite(u):
+            self._rejected += 1
+            return
+        self._u = u
+        self._u_eff = self._shape(u + self._w_now)
+
+    def advance(self) -> None:
+        """Integrate one sample interval with the held input and move to sample :math:`k + 1`."""
+        self._plant.advance(self._u_eff)
+        self._k += 1
+        self._begin_sample()
+
+    # -- state -------------------------------------------------------------------------------------
+
+    def snapshot(self) -> SimulatorSnapshot:
+        """All state, random generators included, as a plain immutable value."""
+        return SimulatorSnapshot(
+            k=self._k,
+            u=self._u,
+            rejected_input_count=self._rejected,
+            plant=self._plant.snapshot(),
+            measurement_noise=None if self._meas is None else self._meas.snapshot(),
+            actuator_noise=None if self._act is None else self._act.snapshot(),
+            measurement_noise_now=self._n_now,
+            actuator_noise_now=self._w_now,
+        )
+
+    def restore(self, snap: SimulatorSnapshot) -> None:
+        """Continue from ``snap``, taken from a simulator built with the same arguments.
+
+        Raises
+        ------
+        ValueError
+            If ``snap`` does not fit this simulator (different plant size or noise configuration).
+        """
+        for name, stream, state in (
+            ("measurement", self._meas, snap.measurement_noise),
+            ("actuator", self._act, snap.actuator_noise),
+        ):
+            if (stream is None) != (state is None):
+                raise ValueError(
+                    f"snapshot {name} noise is {'off' if state is None else 'on'} "
+                    f"but this simulator has it {'off' if stream is None else 'on'}"
+                )
+        self._plant.restore(snap.plant)
+        if self._meas is not None and snap.measurement_noise is not None:
+            self._meas.restore(snap.measurement_noise)
+        if self._act is not None and snap.actuator_noise is not None:
+            self._act.restore(snap.actuator_noise)
+        self._k = snap.k
+        self._u = snap.u
+        self._rejected = snap.rejected_input_count
+        self._n_now = snap.measurement_noise_now
+        self._w_now = snap.actuator_noise_now
+        self._u_eff = self._shape(self._u + self._w_now)
+        self._dist_now = self._disturbance_at(self._k)
+
+    # -- internals ---------------------------------------------------------------------------------
+
+    def _shape(self, u: float) -> float:
+        f = self._nonlinearity
+        return u if f is None else f(u)
+
+    def _disturbance_at(self, k: int) -> float:
+        if not self._disturbances:
+            return 0.0
+        time_s = k * self._plant.ts_s
+        total = 0.0
+        for d in self._disturbances:
+            total += d.value_at(time_s)
+        return total
+
+    def _begin_sample(self) -> None:
+        """Draw this sample's noises and evaluate what depends only on :math:`k`."""
+        self._n_now = 0.0 if self._meas is None else self._meas.draw()
+        self._w_now = 0.0 if self._act is None else self._act.draw()
+        self._u_eff = self._shape(self._u + self._w_now)
+        self._dist_now = self._disturbance_at(self._k)

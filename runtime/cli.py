@@ -1,0 +1,123 @@
+"""The ``softdcs`` command.
+
+- ``softdcs sim CONFIG [--compare] [--out DIR] [--seed N]``: a scenario in simulated time.
+- ``softdcs paper [--out DIR]``: the paper's five scenarios, with plain DMC beside, one table.
+- ``softdcs demo``: what ``make demo`` runs.
+
+A bad configuration prints one message per problem (file, field, expected, got) and exits 2,
+never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from configs import PAPER_DIR, PAPER_SCENARIOS
+from configs.load import load_scenario
+from configs.schema import FopdtModel, ScenarioConfig
+from runtime import report
+from runtime.errors import ConfigError
+from runtime.study import run_study, short_table, write_study
+
+EXIT_CONFIG = 2
+
+
+def _slope_note(cfg: ScenarioConfig) -> str:
+    m, p = cfg.loop.model, cfg.plant.model
+    if isinstance(m, FopdtModel) and isinstance(p, FopdtModel):
+        ts = cfg.scan_period_s
+        r = m.k * (1 - math.exp(-ts / m.tau_s)) / (p.k * (1 - math.exp(-ts / p.tau_s)))
+        return f"initial-slope ratio {r:.3f}"
+    return ""
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    path = Path(args.config)
+    cfg = load_scenario(path)
+    study = run_study(cfg, path.resolve().parent, compare=args.compare, seed=args.seed)
+    out = Path(args.out) if args.out else Path("out") / cfg.scenario
+    write_study(study, out, f"{cfg.scenario}: {cfg.description}")
+    print(short_table(study))
+    print(f"wrote {out / 'trend.png'}, {out / 'trend.csv'}, {out / 'summary.json'}")
+    return 0
+
+
+def paper_rows(out: Path) -> list[dict[str, Any]]:
+    """Run the five paper scenarios with compare, write their files; the table rows."""
+    rows = []
+    for name in PAPER_SCENARIOS:
+        path = PAPER_DIR / f"{name}.yaml"
+        cfg = load_scenario(path)
+        study = run_study(cfg, PAPER_DIR, compare=True)
+        fig = cfg.paper.figure if cfg.paper else ""
+        write_study(study, out / name, f"{name} ({fig}): {cfg.description}")
+        awo, dmc = study.summary["runs"]["awo"], study.summary["runs"]["dmc"]
+        notes = [n for n in (_slope_note(cfg), f"AWO {awo['final_state']}") if n]
+        if awo["dead_time_hint_samples"]:
+            notes.append(f"model dead time short by {awo['dead_time_hint_samples']} samples")
+        paper = cfg.paper
+        rows.append(
+            {
+                "scenario": name,
+                "paper_a": paper.a if paper else None,
+                "paper_b": paper.b if paper else None,
+                "paper_n": paper.n if paper else None,
+                "a": awo["a"],
+                "b": awo["b"],
+                "n": awo["n"],
+                "dmc_stable": dmc["stable"],
+                "awo_stable": awo["stable"],
+                "dmc_overshoot_pct": [s["overshoot_pct"] for s in dmc["steps"]],
+                "awo_overshoot_pct": [s["overshoot_pct"] for s in awo["steps"]],
+                "dmc_iae": dmc["iae_total"],
+                "awo_iae": awo["iae_total"],
+                "note": "; ".join(notes),
+            }
+        )
+    return rows
+
+
+def cmd_paper(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    rows = paper_rows(out)
+    report.write_paper_table(rows, out / "paper.md")
+    print(report.format_table_text(rows))
+    print(f"wrote {out / 'paper.md'} and {', '.join(str(out / n / 'trend.png') for n in PAPER_SCENARIOS)}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="softdcs", description="Soft DCS controller: AWO-DMC function blocks")
+    sub = parser.add_subparsers(dest="command", required=True)
+    sim = sub.add_parser("sim", help="run a scenario in simulated time")
+    sim.add_argument("config", help="scenario YAML file")
+    sim.add_argument("--compare", action="store_true", help="also run plain DMC on the same plant and noise")
+    sim.add_argument("--out", help="output directory (default out/<scenario>)")
+    sim.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
+    sim.set_defaults(func=cmd_sim)
+    paper = sub.add_parser("paper", help="reproduce the paper's five scenarios")
+    paper.add_argument("--out", default="out/paper", help="output directory (default out/paper)")
+    paper.set_defaults(func=cmd_paper)
+    demo = sub.add_parser("demo", help="the demo `make demo` runs")
+    demo.add_argument("--out", default="out/paper", help="output directory")
+    demo.set_defaults(func=cmd_paper)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        code: int = args.func(args)
+    except ConfigError as exc:
+        print(f"softdcs: configuration error\n{exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

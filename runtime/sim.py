@@ -1,0 +1,183 @@
+"""Simulated time: one loop against the plant simulator, in-process, no sockets, no clock.
+
+The scan is the executor's, unchanged; only the I/O differs: the plant read is
+``plant.measure()`` and the write is ``plant.apply(mv)``, then the plant advances one sample. At scan
+k the controller sees y(k) (which depends on inputs up to k−1) and its output is held over
+[k·Ts, (k+1)·Ts) — the same convention as the DMC's model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from blocks import modes, status
+from blocks.step_model import FloatArray
+from configs.schema import FopdtModel, PlantConfig, ScenarioConfig, SopdtModel, StepTestModel, TfModel
+from plant_sim import (
+    Fopdt,
+    PiecewiseLinear,
+    PlantSimulator,
+    RampDisturbance,
+    Sopdt,
+    StepDisturbance,
+    TransferFunction,
+)
+from runtime.errors import ConfigError
+from runtime.executor import Command, Executor
+from runtime.graph import compile_graph
+from runtime.loop import build_loop, tag_ref
+from runtime.qp import daqp_solver
+
+TREND_COLUMNS = (
+    "t_s", "sp", "sp_target", "pv", "yhat", "yp", "yhatp", "u", "up", "mv",
+    "a", "b", "n", "adapt_state", "mode",
+)  # fmt: skip
+
+_RECORD: dict[str, str] = {
+    "sp": "spl.sp",
+    "sp_target": "spl.sp_goal",
+    "yhat": "yhat.yhat",
+    "yp": "peaks.yp",
+    "yhatp": "peaks.yhatp",
+    "u": "dmc.out",
+    "up": "awo.up",
+    "mv": "ao.out",
+    "a": "weights.a",
+    "b": "weights.b",
+    "n": "weights.n",
+    "adapt_state": "weights.adapt_state",
+    "mode": "dmc.mode_actual",
+}
+
+
+@dataclass
+class SimResult:
+    """Trends, events and final values of one simulated run."""
+
+    trend: dict[str, FloatArray]
+    events: list[dict[str, Any]] = field(default_factory=list)
+    updates: list[dict[str, float]] = field(default_factory=list)
+    final: dict[str, float] = field(default_factory=dict)
+
+
+def plant_model(model: FopdtModel | SopdtModel | TfModel | StepTestModel) -> Fopdt | Sopdt | TransferFunction:
+    """The plant simulator's model for a config model."""
+    if isinstance(model, FopdtModel):
+        return Fopdt(model.k, model.tau_s, model.theta_s)
+    if isinstance(model, SopdtModel):
+        return Sopdt(model.k, model.tau_s, model.tau2_s, model.theta_s)
+    if isinstance(model, TfModel):
+        return TransferFunction(tuple(model.num), tuple(model.den), model.theta_s)
+    raise ConfigError("plant.model: expected fopdt, sopdt or tf (a recorded step test cannot be simulated), got step_test")
+
+
+def build_plant(cfg: PlantConfig, ts_s: float, u0: float, seed: int) -> PlantSimulator:
+    """A plant simulator for a scenario's plant section."""
+    dist: list[StepDisturbance | RampDisturbance] = []
+    for d in cfg.disturbances:
+        if d.type == "step":
+            dist.append(StepDisturbance(d.t_s, d.magnitude))
+        else:
+            dist.append(RampDisturbance(d.t_s, d.slope_per_s, d.t_end_s))
+    nl = cfg.input_nonlinearity
+    return PlantSimulator(
+        plant_model(cfg.model),
+        ts_s,
+        u0=u0,
+        y_offset=cfg.y_offset,
+        measurement_noise_std=cfg.measurement_noise_std,
+        actuator_noise_std=cfg.actuator_noise_std,
+        disturbances=dist,
+        input_nonlinearity=PiecewiseLinear(tuple(tuple(p) for p in nl.points)) if nl is not None else None,  # type: ignore[arg-type]
+        seed=seed,
+    )
+
+
+def run_scenario(cfg: ScenarioConfig, base_dir: Path, *, adapt: bool = True, seed: int | None = None) -> SimResult:
+    """Run a scenario in simulated time; ``adapt=False`` is plain DMC on the same plant and noise."""
+    ts = cfg.scan_period_s
+    loop = cfg.loop
+    lp = loop.to_params(ts, base_dir)
+    if not adapt:
+        lp = type(lp)(**{**lp.__dict__, "awo": type(lp.awo)(**{**lp.awo.__dict__, "enable": False})})
+    tag = loop.tag
+    ex = Executor(compile_graph(build_loop(tag, lp, daqp_solver)))
+    plant = build_plant(cfg.plant, ts, loop.out_init, cfg.seed if seed is None else seed)
+    n = round(cfg.duration_s / ts)
+    schedule = {round(s.t_s / ts): s.sp for s in cfg.setpoints}
+    sp_block, sp_port = tag_ref(tag, "spl.sp_target")
+    cols = {c: np.full(n, np.nan) for c in TREND_COLUMNS}
+    refs = {c: tag_ref(tag, r) for c, r in _RECORD.items()}
+    # Recording reads outputs by block position: this loop is the hot path of every study.
+    idx = {b: ex.position(b) for b in ex.order}
+    rec = [(cols[c], idx[b], p) for c, (b, p) in refs.items()]
+    pv_col = cols["pv"]
+    t_col = cols["t_s"]
+    outputs = ex.outputs
+    pv_ch = f"{tag}.pv"
+    mv_ch = f"{tag}.mv"
+    peaks = idx[tag_ref(tag, "peaks.yp")[0]]
+    weights = idx[tag_ref(tag, "weights.a")[0]]
+    events: list[dict[str, Any]] = []
+    updates: list[dict[str, float]] = []
+    change_k = 0
+    last_w = (1.0, 1.0, 0)
+    for k in range(n):
+        sp = schedule.get(k)
+        if sp is not None:
+            ex.submit(Command(sp_block, sp_port, sp))
+        y = plant.measure()
+        w = ex.scan({pv_ch: (y, status.GOOD)})
+        plant.apply(w[mv_ch])
+        plant.advance()
+        t_col[k] = k * ts
+        pv_col[k] = y
+        for col, bi, p in rec:
+            col[k] = outputs[bi][p]
+        po = outputs[peaks]
+        if po["sp_change"]:
+            change_k = k
+        for pulse, kind in (("onsets", "onset"), ("first_peak", "first_peak"), ("second_peak", "second_peak")):
+            if po[pulse]:
+                _peak_events(events, po, kind, change_k, ts)
+        wo = outputs[weights]
+        cur = (wo["a"], wo["b"], wo["n"])
+        if cur != last_w:
+            kind = "rollback" if wo["adapt_state"] == 5 else "update"
+            updates.append({"t_s": k * ts, "a": cur[0], "b": cur[1], "n": cur[2]})
+            events.append({"t_s": k * ts, "kind": kind, "signal": "", "value": cur[0]})
+            last_w = cur
+    wo = outputs[weights]
+    final = {
+        "a": float(wo["a"]),
+        "b": float(wo["b"]),
+        "n": int(wo["n"]),
+        "adapt_state": int(wo["adapt_state"]),
+        "reason": int(wo["reason"]),
+        "dead_time_hint": int(wo["dead_time_hint"]),
+        "mode": int(outputs[idx[tag_ref(tag, "dmc.out")[0]]]["mode_actual"]),
+    }
+    return SimResult(trend=cols, events=events, updates=updates, final=final)
+
+
+def _peak_events(events: list[dict[str, Any]], po: dict[str, Any], kind: str, change_k: int, ts: float) -> None:
+    if kind == "onset":
+        pairs = (("y", "y_onset_k", "yp"), ("yhat", "yhat_onset_k", "yhatp"))
+        for sig, kk, _ in pairs:
+            events.append({"t_s": (change_k + po[kk]) * ts, "kind": "onset", "signal": sig, "value": math.nan})
+        return
+    i = "1" if kind == "first_peak" else "2"
+    for sig in ("y", "yhat"):
+        events.append(
+            {"t_s": (change_k + po[f"{sig}{i}_k"]) * ts, "kind": kind, "signal": sig, "value": float(po[f"{sig}{i}"])}
+        )
+
+
+def mode_name(code: float) -> str:
+    """Mode code in a trend to its name."""
+    return modes.name(int(code)) if math.isfinite(code) else "?"
