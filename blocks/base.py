@@ -9,10 +9,12 @@ A block is a class with
   the mapping depends on state only. This is what lets the runtime find algebraic loops before
   running (as bdsim does) and order the blocks once.
 - ``initial_state() -> S``: a plain value (a dataclass of floats, ints and numpy arrays). The runtime
-  may copy it to snapshot, retain, replay or warm-restart a block.
+  copies it (``copy.deepcopy``) to snapshot, retain, replay or warm-restart a block.
 - ``step(state, inputs) -> (outputs, new_state)``: one scan. ``inputs`` maps input names to scalars;
-  ``outputs`` maps every output name to a scalar. ``step`` never mutates ``state``: it returns a new
-  one (numpy arrays in it are fresh), like ``scipy.signal.lfilter``'s ``zi -> zf``.
+  ``outputs`` maps every output name to a scalar. Like ``scipy.signal.lfilter``'s ``zi -> zf`` the
+  next state is returned; a block with a large state may update the given object in place and
+  return it (the supervisory blocks do — at ~50k scans/s a copy per scan is the whole budget), so a
+  caller that needs the old state keeps a copy, as :meth:`runtime.executor.Executor.snapshot` does.
 
 Blocks are sampled at one fixed period, given to the constructor as ``ts_s``; there is no ``dt``
 argument because a DMC model is only valid at the period it was built for.
@@ -73,7 +75,7 @@ class Block(Protocol[S]):
 
     INPUTS: ClassVar[tuple[Port, ...]]
     OUTPUTS: ClassVar[tuple[Port, ...]]
-    FEEDTHROUGH: ClassVar[Mapping[str, tuple[str, ...]]]
+    FEEDTHROUGH: ClassVar[dict[str, tuple[str, ...]]]
 
     def initial_state(self) -> S: ...
 

@@ -37,11 +37,11 @@ from typing import ClassVar
 from blocks.base import Inputs, Outputs, Port
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class DeadTimeShifterState:
-    """Queued values (oldest first) and the last output."""
+    """Queued values (oldest first) and the last output (updated in place by ``step``)."""
 
-    queue: tuple[float, ...]
+    queue: deque[float]
     last: float
 
 
@@ -72,14 +72,17 @@ class DeadTimeShifter:
         self.y_init = float(y_init)
 
     def initial_state(self) -> DeadTimeShifterState:
-        return DeadTimeShifterState((), self.y_init)
+        return DeadTimeShifterState(deque(), self.y_init)
 
     def step(self, state: DeadTimeShifterState, inputs: Inputs) -> tuple[Outputs, DeadTimeShifterState]:
         x = float(inputs["x"])
         n = min(max(int(inputs["n"]), 0), self.n_max)
+        q = state.queue
         if not inputs["enable"]:
-            return {"y": x, "n_act": n}, DeadTimeShifterState((x,) * n, x)
-        q = deque(state.queue)
+            q.clear()
+            q.extend((x,) * n)
+            state.last = x
+            return {"y": x, "n_act": n}, state
         q.append(x)
         while len(q) > n + 1:
             q.popleft()
@@ -87,4 +90,5 @@ class DeadTimeShifter:
             y = q.popleft()
         else:
             y = state.last if math.isfinite(state.last) else x
-        return {"y": y, "n_act": n}, DeadTimeShifterState(tuple(q), y)
+        state.last = y
+        return {"y": y, "n_act": n}, state

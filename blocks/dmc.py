@@ -79,9 +79,9 @@ _INF = math.inf
 _EPS = 1e-9
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class DmcState:
-    """Free response, last applied output and mode memory."""
+    """Free response, last applied output and mode memory (updated in place by ``step``)."""
 
     free: FloatArray
     out: float
@@ -177,6 +177,8 @@ class Dmc:
         self._gtq = gtq
         self.gain = np.linalg.solve(hess, gtq)
         self._k1 = np.ascontiguousarray(self.gain[0])
+        # Δu = K₁·((r − d)·1 − F[1…p]) = ΣK₁·(r − d) − K₁·F[1…p]: one dot product on the fast path.
+        self._k1_sum = float(self._k1.sum())
         self._tril = np.tril(np.ones((m, m)))
         self._no_limit = np.full(m, _INF)
 
@@ -193,10 +195,10 @@ class Dmc:
         pv = float(inputs["pv"])
         pv_ok = status.usable(pv, int(inputs["pv_status"]))
         free = state.free
+        if not state.initialized and pv_ok:
+            free[:] = pv
+            state.initialized = True
         initialized = state.initialized
-        if not initialized and pv_ok:
-            free = np.full(self._s_ext.size, pv)
-            initialized = True
         u_prev = state.out
         hi = float(inputs["out_hi_lim"])
         lo = float(inputs["out_lo_lim"])
@@ -215,23 +217,24 @@ class Dmc:
         else:
             mode = modes.AUTO if target == modes.AUTO else modes.MAN
 
-        man_target = state.man_target
         qp_used = False
-        bias = pv - float(free[0]) if pv_ok else math.nan
+        yhat = float(free[0])
+        bias = pv - yhat if pv_ok else math.nan
         if mode == modes.AUTO:
             u, limited, qp_used = self._auto_move(free, bias, float(inputs["sp"]), u_prev, hi, lo, up, dn)
-            man_target = u
+            state.man_target = u
         elif mode == modes.MAN:
             cmd = float(inputs["out_man"])
             if math.isfinite(cmd):
-                man_target = cmd
-            u, limited = limit_move(man_target, u_prev, hi, lo, up, dn)
+                state.man_target = cmd
+            u, limited = limit_move(state.man_target, u_prev, hi, lo, up, dn)
         else:
             u, limited = u_prev, False
-            man_target = u_prev
+            state.man_target = u_prev
 
-        du = u - u_prev
-        new_free = advance(free, self._s_ext, du) if initialized else free
+        if initialized:
+            advance(free, self._s_ext, u - u_prev)
+        state.out = u
         if mode == modes.OOS:
             out_status = status.BAD_OUT_OF_SERVICE
         elif limited:
@@ -244,11 +247,11 @@ class Dmc:
             "mode_actual": mode,
             "in_auto": mode == modes.AUTO,
             "limited": limited,
-            "yhat": float(free[0]),
+            "yhat": yhat,
             "bias": bias,
             "qp_used": qp_used,
         }
-        return outputs, DmcState(new_free, u, initialized, man_target)
+        return outputs, state
 
     def unconstrained_moves(self, state: DmcState, sp: float, pv: float) -> FloatArray:
         """All m unconstrained moves K·e for the given state (for tests and diagnostics)."""
@@ -257,12 +260,20 @@ class Dmc:
         return result
 
     def _auto_move(
-        self, free: FloatArray, bias: float, sp: float, u_prev: float, hi: float, lo: float, up: float, dn: float
+        self,
+        free: FloatArray,
+        bias: float,
+        sp: float,
+        u_prev: float,
+        hi: float,
+        lo: float,
+        up: float,
+        dn: float,
     ) -> tuple[float, bool, bool]:
+        if hi == _INF and lo == -_INF and up == _INF and dn == _INF:
+            du = self._k1_sum * (sp - bias) - float(self._k1 @ free[1 : self.p + 1])
+            return u_prev + du, False, False
         e = (sp - bias) - free[1 : self.p + 1]
-        unlimited = hi == _INF and lo == -_INF and up == _INF and dn == _INF
-        if unlimited:
-            return u_prev + float(self._k1 @ e), False, False
         moves = self.gain @ e
         pos = u_prev + np.cumsum(moves)
         if (
@@ -289,4 +300,3 @@ class Dmc:
             return u, True, True
         u, _ = limit_move(u_prev + float(x[0]), u_prev, hi, lo, up, dn)
         return u, True, True
-

@@ -16,8 +16,6 @@ def limit_move(target: float, last: float, hi: float, lo: float, up: float, dn: 
         u = last + up
     elif u < last - dn:
         u = last - dn
-    if u > hi:
-        u = hi
-    if u < lo:
-        u = lo
+    u = min(u, hi)
+    u = max(u, lo)
     return u, abs(u - target) > _EPS

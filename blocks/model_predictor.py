@@ -33,9 +33,9 @@ from blocks.base import Inputs, Outputs, Port
 from blocks.step_model import FloatArray, advance, extended_step
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class ModelPredictorState:
-    """Free response of the model and the last input."""
+    """Free response of the model and the last input (updated in place by ``step``)."""
 
     free: FloatArray
     u_last: float
@@ -69,16 +69,17 @@ class ModelPredictor:
         return ModelPredictorState(np.zeros(self._s_ext.size), self.u_init, False)
 
     def step(self, state: ModelPredictorState, inputs: Inputs) -> tuple[Outputs, ModelPredictorState]:
-        free = state.free
-        initialized = state.initialized
-        if not initialized:
+        u = float(inputs["u"])
+        if not state.initialized:
             y0 = float(inputs["y_init"])
             if not math.isfinite(y0):
                 # Without a starting value ŷ would be offset from y; wait, tracking u meanwhile.
-                return {"yhat": math.nan}, ModelPredictorState(free, float(inputs["u"]), False)
-            free = np.full(self._s_ext.size, y0)
-            initialized = True
-        u = float(inputs["u"])
+                state.u_last = u
+                return {"yhat": math.nan}, state
+            state.free[:] = y0
+            state.initialized = True
+        free = state.free
         yhat = float(free[0])
-        nxt = advance(free, self._s_ext, u - state.u_last)
-        return {"yhat": yhat}, ModelPredictorState(nxt, u, initialized)
+        advance(free, self._s_ext, u - state.u_last)
+        state.u_last = u
+        return {"yhat": yhat}, state

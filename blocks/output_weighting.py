@@ -137,22 +137,34 @@ class OutputWeighting:
         else:
             u_ref, up_ref = state.u_ref, state.up_ref
         u = float(inputs["u"])
-        up = _forward(u, u_ref, up_ref, a, b)
+        up = up_ref + a * (u - u_ref) if b == 1.0 else _forward(u, u_ref, up_ref, a, b)
         tracking = not bool(inputs["in_auto"])
         # The references the next scan will use unless a setpoint change re-captures them.
         if tracking:
             u_ref, up_ref = u, up
         ts = self.ts_s
+        r_up = float(inputs["out_rate_up"])
+        r_dn = float(inputs["out_rate_dn"])
+        cmd = float(inputs["out_man"])
+        if b == 1.0:
+            # The map is linear: u-space limits are u + (limit − u_p)/a, rates R/a.
+            inv_a = 1.0 / a
+            outputs: Outputs = {
+                "up": up,
+                "u_hi_lim": u + (float(inputs["out_hi_lim"]) - up) * inv_a,
+                "u_lo_lim": u + (float(inputs["out_lo_lim"]) - up) * inv_a,
+                "u_rate_up": r_up * inv_a,
+                "u_rate_dn": r_dn * inv_a,
+                "u_man": u + (cmd - up) * inv_a,
+            }
+            return outputs, OutputWeightingState(u, up, u_ref, up_ref, tracking)
         u_hi = _inverse(float(inputs["out_hi_lim"]), u_ref, up_ref, a, b)
         u_lo = _inverse(float(inputs["out_lo_lim"]), u_ref, up_ref, a, b)
         u_here = _inverse(up, u_ref, up_ref, a, b)
-        r_up = float(inputs["out_rate_up"])
-        r_dn = float(inputs["out_rate_dn"])
         u_rate_up = (_inverse(up + r_up * ts, u_ref, up_ref, a, b) - u_here) / ts if r_up > 0.0 else 0.0
         u_rate_dn = (u_here - _inverse(up - r_dn * ts, u_ref, up_ref, a, b)) / ts if r_dn > 0.0 else 0.0
-        cmd = float(inputs["out_man"])
         u_man = u + (_inverse(cmd, u_ref, up_ref, a, b) - u_here) if math.isfinite(cmd) else math.nan
-        outputs: Outputs = {
+        outputs = {
             "up": up,
             "u_hi_lim": u_hi,
             "u_lo_lim": u_lo,

@@ -57,13 +57,15 @@ iae         real   its IAE divided by |Δr| (seconds)
 diverging   bool   the error envelope is growing (pulse)
 noise       real   estimated standard deviation of y′ (per second)
 …_k         int    when onsets and peaks occurred, samples after the change (−1: not yet)
+events      int    the pulses of this scan as bits (EV_SP_CHANGE, EV_ONSETS, …)
 =========== ====== ==========================================================
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from collections import deque
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 from blocks import status
@@ -71,13 +73,16 @@ from blocks.base import Inputs, Outputs, Port
 
 _NONE = -1
 
+EV_SP_CHANGE, EV_ONSETS, EV_FIRST_PEAK, EV_SECOND_PEAK, EV_DONE, EV_DIVERGING = 1, 2, 4, 8, 16, 32
+"""Bits of the ``events`` output: one integer tells a recorder whether anything happened."""
 
-@dataclass(frozen=True, slots=True)
+
+@dataclass(slots=True)
 class PeakTrack:
-    """Onset and peak search of one derivative signal within a transient.
+    """Onset and peak search of one derivative signal within a transient (updated in place).
 
     phase: 0 before onset, 1 rising to the first peak, 2 after the first peak looking for the
-    trough and the second peak, 3 done.
+    trough and the second peak, 3 done. Sample indices count from the setpoint change.
     """
 
     phase: int = 0
@@ -92,36 +97,37 @@ class PeakTrack:
     peak2_k: int = _NONE
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class PeakDetectorState:
-    """History for the derivatives, the noise estimate and the running transient."""
+    """History for the derivatives, the noise estimate and the running transient (updated in place)."""
 
-    y_hist: tuple[float, ...]
-    yhat_hist: tuple[float, ...]
-    sp_last: float
-    noise_var: float
-    active: bool
-    k: int
-    direction: int
-    dr: float
-    r: float
-    valid: bool
-    thr_onset: float
-    thr_peak: float
-    prom: float
-    ty: PeakTrack
-    tyhat: PeakTrack
-    onsets_sent: bool
-    first_sent: bool
-    second_sent: bool
-    overshoot: float
-    iae: float
-    e_sign: int
-    e_amp: float
-    amp_prev: float
-    grow_count: int
-    halves: int
-    diverge_sent: bool
+    y_hist: deque[float]
+    yhat_hist: deque[float]
+    sp_last: float = math.nan
+    noise_var: float = 0.0
+    active: bool = False
+    k: int = 0
+    direction: int = 1
+    dr: float = 0.0
+    r: float = math.nan
+    valid: bool = False
+    thr_onset: float = math.inf
+    thr_peak: float = math.inf
+    prom: float = 0.0
+    ty: PeakTrack = field(default_factory=PeakTrack)
+    tyhat: PeakTrack = field(default_factory=PeakTrack)
+    onsets_sent: bool = False
+    first_sent: bool = False
+    second_sent: bool = False
+    overshoot: float = 0.0
+    iae: float = 0.0
+    e_sign: int = 1
+    e_amp: float = 0.0
+    amp_prev: float = math.nan
+    grow_count: int = 0
+    halves: int = 0
+    diverge_sent: bool = False
+    n_detected: int = 0
 
 
 class PeakDetector:
@@ -169,6 +175,7 @@ class PeakDetector:
         Port("iae", "real", "s", doc="IAE / |Δr|"),
         Port("diverging", "bool", doc="error envelope growing (pulse)"),
         Port("noise", "real", "1/s", doc="estimated std of y′", diagnostic=True),
+        Port("events", "int", doc="this scan's pulses as bits (see EV_*)", diagnostic=True),
         Port("y_onset_k", "int", doc="onset of y′, samples after the change (−1: none)", diagnostic=True),
         Port("yhat_onset_k", "int", doc="onset of ŷ′, samples after the change", diagnostic=True),
         Port("y1_k", "int", doc="first peak of y′, samples after the change", diagnostic=True),
@@ -215,162 +222,162 @@ class PeakDetector:
         self.diverge_min = float(diverge_min)
         self.runaway = float(runaway)
         self._deriv_scale = 1.0 / (self.smooth_n * self.ts_s)
+        self._half_band = 0.5 * self.diverge_min
 
     def initial_state(self) -> PeakDetectorState:
-        return PeakDetectorState(
-            y_hist=(),
-            yhat_hist=(),
-            sp_last=math.nan,
-            noise_var=0.0,
-            active=False,
-            k=0,
-            direction=1,
-            dr=0.0,
-            r=math.nan,
-            valid=False,
-            thr_onset=math.inf,
-            thr_peak=math.inf,
-            prom=0.0,
-            ty=PeakTrack(),
-            tyhat=PeakTrack(),
-            onsets_sent=False,
-            first_sent=False,
-            second_sent=False,
-            overshoot=0.0,
-            iae=0.0,
-            e_sign=0,
-            e_amp=0.0,
-            amp_prev=math.nan,
-            grow_count=0,
-            halves=0,
-            diverge_sent=False,
-        )
+        n1 = self.smooth_n + 1
+        return PeakDetectorState(y_hist=deque(maxlen=n1), yhat_hist=deque(maxlen=n1))
 
     def step(self, state: PeakDetectorState, inputs: Inputs) -> tuple[Outputs, PeakDetectorState]:
+        st = state
         y = float(inputs["y"])
         yhat = float(inputs["yhat"])
         sp = float(inputs["sp"])
-        y_ok = status.usable(y, int(inputs["y_status"])) and math.isfinite(yhat)
-        n1 = self.smooth_n + 1
-        st = state
+        y_ok = not status.is_bad(int(inputs["y_status"])) and math.isfinite(y) and math.isfinite(yhat)
+        yh, yhh = st.y_hist, st.yhat_hist
         if y_ok:
-            y_hist = (*st.y_hist, y)[-n1:]
-            yhat_hist = (*st.yhat_hist, yhat)[-n1:]
+            yh.append(y)
+            yhh.append(yhat)
         else:
-            y_hist, yhat_hist = (), ()
-        have = len(y_hist) == n1
-        yp_raw = (y_hist[-1] - y_hist[0]) * self._deriv_scale if have else math.nan
-        yhatp_raw = (yhat_hist[-1] - yhat_hist[0]) * self._deriv_scale if have else math.nan
-        y_bar = sum(y_hist[1:]) / self.smooth_n if have else y
+            yh.clear()
+            yhh.clear()
+        have = len(yh) == self.smooth_n + 1
+        if have:
+            yp_raw = (yh[-1] - yh[0]) * self._deriv_scale
+            yhatp_raw = (yhh[-1] - yhh[0]) * self._deriv_scale
+            y_bar = (sum(yh) - yh[0]) / self.smooth_n
+        else:
+            yp_raw = yhatp_raw = math.nan
+            y_bar = y
 
-        out: Outputs = {
-            "sp_change": False,
-            "onsets": False,
-            "first_peak": False,
-            "second_peak": False,
-            "done": False,
-            "diverging": False,
-        }
-        noise_var = st.noise_var
+        done = False
+        complete = False
+        done_metrics = (0, 0.0, 0.0)
         if not st.active and have:
             # Robust EWMA: outliers (a disturbance step, a late tail) do not inflate the estimate.
             sq = yp_raw * yp_raw
-            if noise_var == 0.0 or sq < 16.0 * noise_var:
-                noise_var += self.noise_alpha * (sq - noise_var) if noise_var else sq
-        noise = math.sqrt(noise_var)
+            nv = st.noise_var
+            if nv == 0.0:
+                st.noise_var = sq
+            elif sq < 16.0 * nv:
+                st.noise_var = nv + self.noise_alpha * (sq - nv)
+        noise = math.sqrt(st.noise_var)
 
-        sp_changed = math.isfinite(sp) and math.isfinite(st.sp_last) and abs(sp - st.sp_last) > self.sp_change_min
-        if sp_changed:
+        sp_change = (
+            math.isfinite(sp) and math.isfinite(st.sp_last) and abs(sp - st.sp_last) > self.sp_change_min
+        )
+        if sp_change:
             if st.active:
-                out.update(self._metrics(st, complete=False))
-                out["done"] = True
-            dr = sp - st.sp_last
-            thr_scale = abs(dr)
-            st = replace(
-                st,
-                active=True,
-                k=0,
-                direction=1 if dr > 0 else -1,
-                dr=abs(dr),
-                r=sp,
-                valid=not st.active and y_ok,
-                thr_onset=max(self.onset_threshold * thr_scale, self.noise_factor * noise),
-                thr_peak=max(self.peak_threshold * thr_scale, self.noise_factor * noise),
-                prom=self.noise_factor * noise,
-                ty=PeakTrack(),
-                tyhat=PeakTrack(),
-                onsets_sent=False,
-                first_sent=False,
-                second_sent=False,
-                overshoot=0.0,
-                iae=0.0,
-                e_sign=1,
-                e_amp=0.0,
-                amp_prev=math.nan,
-                grow_count=0,
-                halves=0,
-                diverge_sent=False,
-            )
-            out["sp_change"] = True
-        sp_last = sp if math.isfinite(sp) else st.sp_last
+                done, complete = True, False
+                done_metrics = (st.direction, st.overshoot, st.iae)
+            self._start(st, sp, y_ok, noise)
+        if math.isfinite(sp):
+            st.sp_last = sp
 
         sgn = st.direction
         yp = sgn * yp_raw
         yhatp = sgn * yhatp_raw
+        onsets = first_peak = second_peak = False
         if st.active:
-            k = st.k + 1
-            valid = st.valid and y_ok
-            ty, tyhat = st.ty, st.tyhat
-            if have and valid:
-                ty = self._track(ty, yp, k, st)
-                tyhat = self._track(tyhat, yhatp, k, st)
-            e_rel = sgn * (y_bar - st.r)
-            overshoot = max(st.overshoot, e_rel / st.dr) if y_ok else st.overshoot
-            iae = st.iae + abs(st.r - y_bar) * self.ts_s / st.dr if y_ok else st.iae
-            st = replace(st, k=k, valid=valid, ty=ty, tyhat=tyhat, overshoot=overshoot, iae=iae)
-            if valid and not st.onsets_sent and ty.onset != _NONE and tyhat.onset != _NONE:
-                out["onsets"] = True
-                st = replace(st, onsets_sent=True)
-            if valid and not st.first_sent and ty.phase >= 2 and tyhat.phase >= 2:
-                out["first_peak"] = True
-                st = replace(st, first_sent=True)
-            if valid and not st.second_sent and ty.phase >= 3 and tyhat.phase >= 3:
-                out["second_peak"] = True
-                st = replace(st, second_sent=True)
+            st.k += 1
+            k = st.k
+            st.valid = st.valid and y_ok
+            if have and st.valid:
+                self._track(st.ty, yp, k, st)
+                self._track(st.tyhat, yhatp, k, st)
+            if y_ok:
+                e_rel = sgn * (y_bar - st.r) / st.dr
+                if e_rel > st.overshoot:
+                    st.overshoot = e_rel
+                st.iae += abs(st.r - y_bar) * self.ts_s / st.dr
+            if st.valid:
+                ty, tyhat = st.ty, st.tyhat
+                if not st.onsets_sent and ty.onset != _NONE and tyhat.onset != _NONE:
+                    onsets = st.onsets_sent = True
+                    st.n_detected = self._onset_difference(st, noise)
+                if not st.first_sent and ty.phase >= 2 and tyhat.phase >= 2:
+                    first_peak = st.first_sent = True
+                if not st.second_sent and ty.phase >= 3 and tyhat.phase >= 3:
+                    second_peak = st.second_sent = True
             if k >= self.window_n:
-                out.update(self._metrics(st, complete=True))
-                out["done"] = True
-                st = replace(st, active=False)
-        if math.isfinite(st.r) and y_ok and st.dr > 0.0:
-            st, diverging = self._watch_divergence(st, sgn * (st.r - y_bar))
-            out["diverging"] = diverging
+                done, complete = True, True
+                done_metrics = (st.direction, st.overshoot, st.iae)
+                st.active = False
+        diverging = False
+        if y_ok and st.dr > 0.0:
+            e = sgn * (st.r - y_bar)
+            band = self._half_band * st.dr
+            if (st.e_sign > 0 and e < -band) or (st.e_sign < 0 and e > band) or abs(e) > self.runaway * st.dr:
+                diverging = self._watch_divergence(st, e)
+            elif abs(e) > st.e_amp:
+                st.e_amp = abs(e)
 
-        out.update(
-            {
-                "yp": yp,
-                "yhatp": yhatp,
-                "active": st.active,
-                "valid": st.valid,
-                "n_detected": self._onset_difference(st, noise),
-                "y1": st.ty.peak1,
-                "yhat1": st.tyhat.peak1,
-                "y2": st.ty.peak2,
-                "yhat2": st.tyhat.peak2,
-                "noise": noise,
-                "y_onset_k": st.ty.onset,
-                "yhat_onset_k": st.tyhat.onset,
-                "y1_k": st.ty.peak1_k,
-                "yhat1_k": st.tyhat.peak1_k,
-                "y2_k": st.ty.peak2_k,
-                "yhat2_k": st.tyhat.peak2_k,
-            }
+        ty, tyhat = st.ty, st.tyhat
+        direction, overshoot, iae = done_metrics if done else (st.direction, st.overshoot, st.iae)
+        events = (
+            (EV_SP_CHANGE if sp_change else 0)
+            | (EV_ONSETS if onsets else 0)
+            | (EV_FIRST_PEAK if first_peak else 0)
+            | (EV_SECOND_PEAK if second_peak else 0)
+            | (EV_DONE if done else 0)
+            | (EV_DIVERGING if diverging else 0)
         )
-        out.setdefault("complete", False)
-        out.setdefault("direction", st.direction)
-        out.setdefault("overshoot", st.overshoot)
-        out.setdefault("iae", st.iae)
-        new = replace(st, y_hist=y_hist, yhat_hist=yhat_hist, sp_last=sp_last, noise_var=noise_var)
-        return out, new
+        out: Outputs = {
+            "yp": yp,
+            "yhatp": yhatp,
+            "sp_change": sp_change,
+            "active": st.active,
+            "valid": st.valid,
+            "onsets": onsets,
+            "n_detected": st.n_detected,
+            "first_peak": first_peak,
+            "y1": ty.peak1,
+            "yhat1": tyhat.peak1,
+            "second_peak": second_peak,
+            "y2": ty.peak2,
+            "yhat2": tyhat.peak2,
+            "done": done,
+            "complete": complete,
+            "direction": direction,
+            "overshoot": overshoot,
+            "iae": iae,
+            "diverging": diverging,
+            "noise": noise,
+            "y_onset_k": ty.onset,
+            "yhat_onset_k": tyhat.onset,
+            "y1_k": ty.peak1_k,
+            "yhat1_k": tyhat.peak1_k,
+            "y2_k": ty.peak2_k,
+            "yhat2_k": tyhat.peak2_k,
+            "events": events,
+        }
+        return out, st
+
+    def _start(self, st: PeakDetectorState, sp: float, y_ok: bool, noise: float) -> None:
+        """A new transient: thresholds fixed from |Δr| and the noise seen before it."""
+        dr = sp - st.sp_last
+        scale = abs(dr)
+        st.valid = not st.active and y_ok
+        st.active = True
+        st.k = 0
+        st.direction = 1 if dr > 0 else -1
+        st.dr = scale
+        st.r = sp
+        st.thr_onset = max(self.onset_threshold * scale, self.noise_factor * noise)
+        st.thr_peak = max(self.peak_threshold * scale, self.noise_factor * noise)
+        st.prom = self.noise_factor * noise
+        st.ty = PeakTrack()
+        st.tyhat = PeakTrack()
+        st.onsets_sent = st.first_sent = st.second_sent = False
+        st.n_detected = 0
+        st.overshoot = 0.0
+        st.iae = 0.0
+        st.e_sign = 1
+        st.e_amp = 0.0
+        st.amp_prev = math.nan
+        st.grow_count = 0
+        st.halves = 0
+        st.diverge_sent = False
 
     @staticmethod
     def _onset_difference(st: PeakDetectorState, noise: float) -> int:
@@ -379,55 +386,56 @@ class PeakDetector:
         n = st.tyhat.onset - st.ty.onset
         return 0 if noise > 0.0 and abs(n) <= 1 else n
 
-    def _metrics(self, st: PeakDetectorState, complete: bool) -> Outputs:
-        return {"complete": complete, "direction": st.direction, "overshoot": st.overshoot, "iae": st.iae}
-
-    def _track(self, t: PeakTrack, v: float, k: int, st: PeakDetectorState) -> PeakTrack:
+    def _track(self, t: PeakTrack, v: float, k: int, st: PeakDetectorState) -> None:
         if t.phase == 0:
-            if v > st.thr_onset:
-                t = replace(t, phase=1, onset=k)
-            else:
-                return t
+            if v <= st.thr_onset:
+                return
+            t.phase = 1
+            t.onset = k
         if t.phase == 1:
             if v > t.cand:
-                return replace(t, cand=v, cand_k=k)
-            if t.cand > st.thr_peak and v < t.cand - max(self.prominence * t.cand, st.prom):
-                return replace(t, phase=2, peak1=t.cand, peak1_k=t.cand_k, cand=-math.inf, trough=v, rising=False)
-            return t
+                t.cand, t.cand_k = v, k
+            elif t.cand > st.thr_peak and v < t.cand - max(self.prominence * t.cand, st.prom):
+                t.phase = 2
+                t.peak1, t.peak1_k = t.cand, t.cand_k
+                t.cand, t.trough, t.rising = -math.inf, v, False
+            return
         if t.phase == 2:
             prom = max(self.prominence * t.peak1, st.prom)
             if not t.rising:
                 if v < t.trough:
-                    return replace(t, trough=v)
-                if v > t.trough + prom:
-                    return replace(t, rising=True, cand=v, cand_k=k)
-                return t
-            if v > t.cand:
-                return replace(t, cand=v, cand_k=k)
-            if v < t.cand - prom:
+                    t.trough = v
+                elif v > t.trough + prom:
+                    t.rising, t.cand, t.cand_k = True, v, k
+            elif v > t.cand:
+                t.cand, t.cand_k = v, k
+            elif v < t.cand - prom:
                 if t.cand > self.second_peak_min * t.peak1:
-                    return replace(t, phase=3, peak2=t.cand, peak2_k=t.cand_k)
-                return replace(t, rising=False, trough=v, cand=-math.inf)
-        return t
+                    t.phase = 3
+                    t.peak2, t.peak2_k = t.cand, t.cand_k
+                else:
+                    t.rising, t.trough, t.cand = False, v, -math.inf
 
-    def _watch_divergence(self, st: PeakDetectorState, e: float) -> tuple[PeakDetectorState, bool]:
-        """Track half-cycles of e = sgn(Δr)·(r − ȳ); e starts at +|Δr|."""
+    def _watch_divergence(self, st: PeakDetectorState, e: float) -> bool:
+        """Track half-cycles of e = sgn(Δr)·(r − ȳ), which starts at +|Δr|; True once if growing."""
         dr = st.dr
         if abs(e) > self.runaway * dr and not st.diverge_sent:
-            return replace(st, diverge_sent=True), True
+            st.diverge_sent = True
+            return True
         band = 0.5 * self.diverge_min * dr
         if (st.e_sign > 0 and e < -band) or (st.e_sign < 0 and e > band):
-            prev = st.amp_prev
-            grow = st.grow_count
             if st.halves >= 1:
                 # The first half-cycle is the initial error itself, not an oscillation.
-                if math.isfinite(prev) and st.e_amp > self.diverge_min * dr:
-                    grow = grow + 1 if st.e_amp > self.diverge_ratio * prev else 0
-                prev = st.e_amp
-            st = replace(st, e_sign=-st.e_sign, e_amp=abs(e), amp_prev=prev, grow_count=grow, halves=st.halves + 1)
-            if grow >= 2 and not st.diverge_sent:
-                return replace(st, diverge_sent=True), True
-            return st, False
+                if math.isfinite(st.amp_prev) and st.e_amp > self.diverge_min * dr:
+                    st.grow_count = st.grow_count + 1 if st.e_amp > self.diverge_ratio * st.amp_prev else 0
+                st.amp_prev = st.e_amp
+            st.e_sign = -st.e_sign
+            st.e_amp = abs(e)
+            st.halves += 1
+            if st.grow_count >= 2 and not st.diverge_sent:
+                st.diverge_sent = True
+                return True
+            return False
         if abs(e) > st.e_amp:
-            st = replace(st, e_amp=abs(e))
-        return st, False
+            st.e_amp = abs(e)
+        return False

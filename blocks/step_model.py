@@ -71,9 +71,8 @@ def extended_step(step: FloatArray) -> FloatArray:
     return np.concatenate((s, s[-1:]))
 
 
-def advance(free: FloatArray, s_ext: FloatArray, du: float) -> FloatArray:
-    """F_{k+1} from F_k and the move actually applied; returns a new array."""
-    nxt = np.concatenate((free[1:], free[-1:]))
+def advance(free: FloatArray, s_ext: FloatArray, du: float) -> None:
+    """F_k → F_{k+1} in place, with the move actually applied."""
+    free[:-1] = free[1:]  # numpy copies overlapping slices correctly
     if du != 0.0:
-        nxt += s_ext * du
-    return nxt
+        free += s_ext * du

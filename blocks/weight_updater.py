@@ -71,7 +71,7 @@ dead_time_hint  int    samples to add to the model's dead time (plant lags the m
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 from blocks import status
@@ -87,9 +87,18 @@ STATES: dict[int, str] = {
     ROLLED_BACK: "rolled-back",
     DISABLED: "disabled",
 }
-R_NONE, R_NOT_AUTO, R_LIMITED, R_PV_BAD, R_OPERATOR, R_WORSE, R_DIVERGING, R_SUPERIMPOSED, R_OVERSHOOT_OK, R_RESET = range(
-    10
-)
+(
+    R_NONE,
+    R_NOT_AUTO,
+    R_LIMITED,
+    R_PV_BAD,
+    R_OPERATOR,
+    R_WORSE,
+    R_DIVERGING,
+    R_SUPERIMPOSED,
+    R_OVERSHOOT_OK,
+    R_RESET,
+) = range(10)
 REASONS: dict[int, str] = {
     R_NONE: "",
     R_NOT_AUTO: "loop not in AUTO",
@@ -116,9 +125,9 @@ class PendingCheck:
     before: Weights
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class WeightUpdaterState:
-    """Weights, the state machine and the guard's pending checks."""
+    """Weights, the state machine and the guard's pending checks (updated in place by ``step``)."""
 
     a: float = 1.0
     b: float = 1.0
@@ -143,6 +152,13 @@ class WeightUpdaterState:
     ever_updated: bool = False
     pending: tuple[PendingCheck, ...] = field(default_factory=tuple)
     last_good: Weights = (1.0, 1.0, 0)
+
+
+def replace(st: WeightUpdaterState, **changes: object) -> WeightUpdaterState:
+    """Set fields of ``st`` in place and return it (the hot path must not copy the state)."""
+    for name, value in changes.items():
+        setattr(st, name, value)
+    return st
 
 
 class WeightUpdater:
@@ -245,9 +261,7 @@ class WeightUpdater:
     def step(self, state: WeightUpdaterState, inputs: Inputs) -> tuple[Outputs, WeightUpdaterState]:
         st = state
         if inputs["reset"]:
-            st = replace(
-                self.initial_state(), adapt_state=IDLE, reason=R_RESET, update_count=st.update_count
-            )
+            st = replace(self.initial_state(), adapt_state=IDLE, reason=R_RESET, update_count=st.update_count)
             st = replace(st, a=1.0, b=1.0, n=0, last_good=(1.0, 1.0, 0), before_here=(1.0, 1.0, 0))
         if inputs["rearm"] and st.adapt_state in (CONVERGED, FROZEN, ROLLED_BACK, DISABLED):
             st = replace(st, adapt_state=IDLE, reason=R_NONE, learning=False)
@@ -299,7 +313,9 @@ class WeightUpdater:
             )
         if inhibit != R_NONE and (st.learning or st.measured) and not latched:
             st = replace(st, learning=False, measured=False, adapt_state=FROZEN, reason=inhibit)
-        elif inhibit == R_NONE and st.adapt_state == FROZEN and st.reason in (R_NOT_AUTO, R_LIMITED, R_PV_BAD):
+        elif (
+            inhibit == R_NONE and st.adapt_state == FROZEN and st.reason in (R_NOT_AUTO, R_LIMITED, R_PV_BAD)
+        ):
             st = replace(st, adapt_state=IDLE, reason=R_NONE)
 
         if st.measured:
@@ -309,6 +325,13 @@ class WeightUpdater:
     # --- the running transient -------------------------------------------------------------
 
     def _learn(self, st: WeightUpdaterState, inputs: Inputs) -> WeightUpdaterState:
+        if not (inputs["onsets"] or inputs["first_peak"] or inputs["second_peak"]):
+            # Most scans of a transient: nothing new measured, only the "going badly" test.
+            if st.learning and st.proposal is not None and not st.online:
+                if float(inputs["overshoot"]) > self.overshoot_limit or inputs["diverging"]:
+                    st.online = True
+                    return self._apply(st, now=True)
+            return st
         a, b, n = st.proposal if st.proposal is not None else self._weights(st)
         hint = st.dead_time_hint
         ratios_ok = st.ratios_ok
@@ -338,8 +361,14 @@ class WeightUpdater:
                     ratios_ok = False
                     b = self._clamp(b * self._limit_ratio(b_ratio), self.b_lo, self.b_hi)
         proposal = (a, b, n) if (a, b, n) != self._weights(st) else None
-        st = replace(st, dead_time_hint=hint, ratios_ok=ratios_ok, a_ratio=a_ratio, b_ratio=b_ratio,
-                     proposal=proposal if st.learning else None)
+        st = replace(
+            st,
+            dead_time_hint=hint,
+            ratios_ok=ratios_ok,
+            a_ratio=a_ratio,
+            b_ratio=b_ratio,
+            proposal=proposal if st.learning else None,
+        )
         if not st.learning or st.proposal is None:
             return st
         going_badly = float(inputs["overshoot"]) > self.overshoot_limit or bool(inputs["diverging"])
@@ -386,7 +415,9 @@ class WeightUpdater:
             for i, chk in enumerate(pending):
                 if chk.direction != direction:
                     continue
-                worse_os = overshoot > chk.overshoot + self.guard_overshoot and overshoot > self.overshoot_limit
+                worse_os = (
+                    overshoot > chk.overshoot + self.guard_overshoot and overshoot > self.overshoot_limit
+                )
                 if worse_os or iae > chk.iae * (1.0 + self.guard_iae):
                     return self._roll_back(st, chk.before, R_WORSE, now=False)
                 pending = pending[:i] + pending[i + 1 :]

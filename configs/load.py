@@ -90,5 +90,8 @@ def load_scenario(path: str | Path) -> ScenarioConfig:
     p = Path(path)
     data = read_yaml(p)
     ts = data.get("scan_period_s", 1.0)
-    context = {"base_dir": p.resolve().parent, "scan_period_s": ts if isinstance(ts, int | float) and ts > 0 else 1.0}
+    context = {
+        "base_dir": p.resolve().parent,
+        "scan_period_s": ts if isinstance(ts, int | float) and ts > 0 else 1.0,
+    }
     return validate(ScenarioConfig, data, p, context)

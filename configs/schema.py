@@ -6,6 +6,7 @@ Blocks never see a pydantic object.
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -70,7 +71,10 @@ class TfModel(Strict):
         if self.den[0] == 0.0:
             raise ValueError("expected a non-zero leading coefficient in den")
         if len(self.num) > len(self.den):
-            raise ValueError(f"expected a proper transfer function, got num of order {len(self.num) - 1} > den of order {len(self.den) - 1}")
+            raise ValueError(
+                f"expected a proper transfer function, got num of order {len(self.num) - 1}"
+                f" > den of order {len(self.den) - 1}"
+            )
         return self
 
     def step_response(self, ts_s: float, n: int | None, base_dir: Path) -> FloatArray:
@@ -170,9 +174,9 @@ class LoopConfig(Strict):
 
     tag: str = Field("LOOP", pattern=r"^[A-Za-z][A-Za-z0-9]*$", max_length=32)
     model: ProcessModel
-    dmc: DmcTuning = DmcTuning()
-    limits: Limits = Limits()
-    awo: AwoConfig = AwoConfig()
+    dmc: DmcTuning = Field(default_factory=DmcTuning)
+    limits: Limits = Field(default_factory=Limits)
+    awo: AwoConfig = Field(default_factory=AwoConfig)
     out_init: Finite = 0.0
     sp_init: Finite = 0.0
     pv_range: tuple[Finite, Finite] | None = None
@@ -255,7 +259,7 @@ class NonlinearityConfig(Strict):
     @classmethod
     def _increasing(cls, v: list[tuple[float, float]]) -> list[tuple[float, float]]:
         xs = [p[0] for p in v]
-        if any(b <= a for a, b in zip(xs, xs[1:], strict=False)):
+        if any(b <= a for a, b in itertools.pairwise(xs)):
             raise ValueError(f"expected strictly increasing u values, got {xs}")
         return v
 
@@ -303,8 +307,10 @@ class ScenarioConfig(Strict):
     @model_validator(mode="after")
     def _schedule(self) -> ScenarioConfig:
         times = [s.t_s for s in self.setpoints]
-        if any(b <= a for a, b in zip(times, times[1:], strict=False)):
+        if any(b <= a for a, b in itertools.pairwise(times)):
             raise ValueError(f"expected setpoints in strictly increasing t_s, got {times}")
         if times[-1] >= self.duration_s:
-            raise ValueError(f"expected every setpoint change before duration_s={self.duration_s}, got t_s={times[-1]}")
+            raise ValueError(
+                f"expected every setpoint change before duration_s={self.duration_s}, got t_s={times[-1]}"
+            )
         return self

@@ -160,15 +160,22 @@ def closed_loop_spectral_radius(
     m[il] = u_k
     for j in range(1, nl):
         m[il + j] = eye[il + j - 1]
-    eig = np.linalg.eigvals(m)
+    eig: np.ndarray = np.linalg.eigvals(m)
     # A constant added to all of F changes no move (the bias cancels it): that direction is an
     # eigenvector with eigenvalue exactly 1 that no input or output sees. Drop it.
     eig = np.delete(eig, int(np.argmin(np.abs(eig - 1.0))))
     return float(np.max(np.abs(eig)))
 
 
-def summary_run(result_final: dict[str, Any], steps: list[dict[str, Any]], stable: bool, updates: list[dict[str, float]],
-                k_model: float, theta_model_s: float, ts_s: float) -> dict[str, Any]:
+def summary_run(
+    result_final: dict[str, Any],
+    steps: list[dict[str, Any]],
+    stable: bool,
+    updates: list[dict[str, float]],
+    k_model: float,
+    theta_model_s: float,
+    ts_s: float,
+) -> dict[str, Any]:
     """One RUN of summary.json (see the CLI docs): weights, steps, stability, suggested model."""
     a = float(result_final["a"])
     n = int(result_final["n"])

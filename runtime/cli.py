@@ -92,7 +92,9 @@ def cmd_paper(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="softdcs", description="Soft DCS controller: AWO-DMC function blocks")
+    parser = argparse.ArgumentParser(
+        prog="softdcs", description="Soft DCS controller: AWO-DMC function blocks"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     sim = sub.add_parser("sim", help="run a scenario in simulated time")
     sim.add_argument("config", help="scenario YAML file")

@@ -6,7 +6,8 @@
     ├── ConfigError (ValueError)       a configuration file or value is wrong: file, field, expected, got
     │   └── WiringError                a block graph does not check: unknown block/port, kind mismatch,
     │                                  unused output, algebraic loop
-    └── PlantLinkError (ConnectionError) the plant I/O link failed (reported as status, raised only at startup)
+    └── PlantLinkError (ConnectionError) the plant I/O link failed (a status at run time;
+                                         raised only at startup)
 """
 
 from __future__ import annotations

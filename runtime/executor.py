@@ -3,16 +3,16 @@
 One scan (:meth:`Executor.scan`):
 
 1. apply the commands queued since the last scan (parameter writes), in order;
-2. deliver the ``next_scan`` outputs of the previous scan;
-3. set the I/O inputs from the plant read (value and status per channel);
-4. run the blocks in the precomputed order, fanning each output out to its consumers;
+2. set the I/O inputs from the plant read (value and status per channel);
+3. run the blocks in the precomputed order, storing each output into its consumers' inputs;
+4. store the ``next_scan`` outputs (read by their consumers at the next scan);
 5. reset unconnected pulse inputs to their defaults;
 6. return the plant write (one value per I/O output channel).
 
 Nothing here reads a clock or does I/O: the caller (the simulated-time runner, or the live scan
-engine) owns both and passes the scan's read in and takes the write out. Wiring is resolved into
-per-block input dictionaries and fan-out lists once, at construction, so a scan is a loop of
-``step`` calls and dictionary stores.
+engine) owns both and passes the scan's read in and takes the write out. Wiring is resolved once, at construction,
+into straight-line Python (``Executor.source``) — as a PLC compiles its function block diagram — so a
+scan is ``step`` calls and dictionary stores with no interpretation of the graph.
 """
 
 from __future__ import annotations
@@ -26,8 +26,6 @@ from typing import Any
 from blocks import status
 from runtime.errors import ConfigError
 from runtime.graph import CompiledGraph, parse_ref
-
-Targets = list[tuple[dict[str, Any], str]]
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,36 +58,20 @@ class Executor:
         for ref, value in spec.params.items():
             b, p = parse_ref(ref)
             self.inputs[b][p] = value
-        self._pulse_defaults: list[tuple[dict[str, Any], str, Any]] = [
-            (self.inputs[b], p, port.default)
-            for b in self.order
-            for p, port in graph.inputs[b].items()
-            if port.pulse and (b, p) not in graph.driven
-        ]
-        self._fanout: list[list[tuple[str, Targets]]] = []
-        self._delayed: list[list[tuple[str, Targets]]] = []
-        for name in self.order:
-            now: dict[str, Targets] = {}
-            later: dict[str, Targets] = {}
-            for c in spec.connections:
-                if c.src != name:
-                    continue
-                bucket = later if graph.outputs[name][c.src_port].next_scan else now
-                bucket.setdefault(c.src_port, []).append((self.inputs[c.dst], c.dst_port))
-            self._fanout.append(list(now.items()))
-            self._delayed.append(list(later.items()))
-        self._pending_delayed: list[tuple[Any, Targets]] = []
-        self._io_in: list[tuple[str, tuple[dict[str, Any], str], tuple[dict[str, Any], str] | None]] = []
-        for channel, io in spec.io_inputs.items():
-            vb, vp = parse_ref(io.value)
-            st = None
-            if io.status is not None:
-                sb, sp = parse_ref(io.status)
-                st = (self.inputs[sb], sp)
-            self._io_in.append((channel, (self.inputs[vb], vp), st))
-        self._io_out = [(ch, self._index[parse_ref(r)[0]], parse_ref(r)[1]) for ch, r in spec.io_outputs.items()]
         self.states: list[Any] = [blk.initial_state() for blk in self._blocks]
         self.outputs: list[dict[str, Any]] = [{} for _ in self._blocks]
+        self._io_out = [
+            (ch, self._index[parse_ref(r)[0]], parse_ref(r)[1]) for ch, r in spec.io_outputs.items()
+        ]
+        self.source = self._generate()
+        # repr() of a float default may be "nan" or "inf": the generated code needs those names.
+        namespace: dict[str, Any] = {
+            "_missing": (math.nan, status.BAD_NO_COMMUNICATION),
+            "nan": math.nan,
+            "inf": math.inf,
+        }
+        exec(compile(self.source, f"<scan of {len(self.order)} blocks>", "exec"), namespace)  # noqa: S102
+        self._run = namespace["make_scan"](self)
         self._commands: list[Command] = []
         self.scan_count = 0
 
@@ -131,32 +113,61 @@ class Executor:
             for cmd in self._commands:
                 self.inputs[cmd.block][cmd.port] = cmd.value
             self._commands.clear()
-        if self._pending_delayed:
-            for value, targets in self._pending_delayed:
-                for d, p in targets:
-                    d[p] = value
-            self._pending_delayed.clear()
-        for channel, (vd, vp), st in self._io_in:
-            value, code = reads.get(channel, (math.nan, status.BAD_NO_COMMUNICATION))
-            vd[vp] = value
-            if st is not None:
-                st[0][st[1]] = code
-        states = self.states
-        outputs = self.outputs
-        pending = self._pending_delayed
-        for i, blk in enumerate(self._blocks):
-            out, states[i] = blk.step(states[i], self.inputs[self.order[i]])
-            outputs[i] = out
-            for name, targets in self._fanout[i]:
-                v = out[name]
-                for d, p in targets:
-                    d[p] = v
-            for name, targets in self._delayed[i]:
-                pending.append((out[name], targets))
-        for d, p, default in self._pulse_defaults:
-            d[p] = default
         self.scan_count += 1
-        return {ch: outputs[i][p] for ch, i, p in self._io_out}
+        result: dict[str, float] = self._run(reads)
+        return result
+
+    def _generate(self) -> str:
+        """Source of the scan: the wiring unrolled into straight-line code, compiled once.
+
+        Blocks run in order; after each, its same-scan outputs are stored into the consumers'
+        input dictionaries. ``next_scan`` outputs are stored after the last block, so every
+        consumer reads them at the next scan. Then unconnected pulse inputs are reset.
+        """
+        spec = self.graph.spec
+        idx = {b: i for i, b in enumerate(self.order)}
+        lines = ["def make_scan(ex):"]
+        lines.append("    states = ex.states")
+        lines.append("    outputs = ex.outputs")
+        for i, name in enumerate(self.order):
+            lines.append(f"    step{i} = ex._blocks[{i}].step")
+            lines.append(f"    in{i} = ex.inputs[{name!r}]")
+        lines.append("    def scan(reads):")
+        for channel, io in spec.io_inputs.items():
+            vb, vp = parse_ref(io.value)
+            if io.status is None:
+                lines.append(f"        in{idx[vb]}[{vp!r}] = reads.get({channel!r}, _missing)[0]")
+            else:
+                sb, sp = parse_ref(io.status)
+                lines.append(
+                    f"        in{idx[vb]}[{vp!r}], in{idx[sb]}[{sp!r}] = reads.get({channel!r}, _missing)"
+                )
+        delayed: list[str] = []
+        for i, name in enumerate(self.order):
+            lines.append(f"        o, states[{i}] = step{i}(states[{i}], in{i})")
+            lines.append(f"        outputs[{i}] = o")
+            targets: dict[str, list[str]] = {}
+            for c in spec.connections:
+                if c.src == name:
+                    targets.setdefault(c.src_port, []).append(f"in{idx[c.dst]}[{c.dst_port!r}]")
+            for port, dsts in targets.items():
+                store = f"{' = '.join(dsts)} = "
+                if self.graph.outputs[name][port].next_scan:
+                    delayed.append(f"        {store}outputs[{i}][{port!r}]")
+                else:
+                    lines.append(f"        {store}o[{port!r}]")
+        lines.extend(delayed)
+        for b, p, port in (
+            (b, p, port)
+            for b in self.order
+            for p, port in self.graph.inputs[b].items()
+            if port.pulse and (b, p) not in self.graph.driven
+        ):
+            lines.append(f"        in{idx[b]}[{p!r}] = {port.default!r}")
+        writes = ", ".join(f"{ch!r}: outputs[{i}][{p!r}]" for ch, i, p in self._io_out)
+        lines.append(f"        return {{{writes}}}")
+        lines.append("    return scan")
+        return "\n".join(lines) + "\n"
 
     # --- snapshot / restore --------------------------------------------------------------------
 
@@ -166,7 +177,6 @@ class Executor:
             {
                 "states": self.states,
                 "inputs": {b: dict(d) for b, d in self.inputs.items()},
-                "delayed": [(v, [(self._owner(d), p) for d, p in t]) for v, t in self._pending_delayed],
                 "scan_count": self.scan_count,
             }
         )
@@ -174,14 +184,7 @@ class Executor:
     def restore(self, snap: Mapping[str, Any]) -> None:
         """Restore a :meth:`snapshot` (of an executor of the same graph)."""
         snap = copy.deepcopy(dict(snap))
-        self.states = list(snap["states"])
+        self.states[:] = snap["states"]
         for b, d in snap["inputs"].items():
             self.inputs[b].update(d)
-        self._pending_delayed = [(v, [(self.inputs[b], p) for b, p in t]) for v, t in snap["delayed"]]
         self.scan_count = int(snap["scan_count"])
-
-    def _owner(self, d: dict[str, Any]) -> str:
-        for b, dd in self.inputs.items():
-            if dd is d:
-                return b
-        raise KeyError("input dictionary not owned by this executor")

@@ -115,7 +115,9 @@ def compile_graph(spec: GraphSpec) -> CompiledGraph:
         other = outs[block] if direction == "in" else ins[block]
         kind = "input" if direction == "in" else "output"
         if port in other:
-            problems.append(f"{what}: {block}.{port} is an {'output' if direction == 'in' else 'input'}, not an {kind}")
+            problems.append(
+                f"{what}: {block}.{port} is an {'output' if direction == 'in' else 'input'}, not an {kind}"
+            )
         else:
             problems.append(f"{what}: {block} has no {kind} {port!r} (has: {', '.join(sorted(table))})")
         return None
@@ -126,7 +128,10 @@ def compile_graph(spec: GraphSpec) -> CompiledGraph:
         sp = check_ref(c.src, c.src_port, "out", f"connection {c}")
         dp = check_ref(c.dst, c.dst_port, "in", f"connection {c}")
         if sp is not None and dp is not None and sp.kind != dp.kind:
-            problems.append(f"connection {c}: kind mismatch, {c.src}.{c.src_port} is {sp.kind}, {c.dst}.{c.dst_port} is {dp.kind}")
+            problems.append(
+                f"connection {c}: kind mismatch, {c.src}.{c.src_port} is {sp.kind},"
+                f" {c.dst}.{c.dst_port} is {dp.kind}"
+            )
         key = (c.dst, c.dst_port)
         if key in driven:
             problems.append(f"connection {c}: {c.dst}.{c.dst_port} is already driven by {driven[key]}")
@@ -163,7 +168,9 @@ def compile_graph(spec: GraphSpec) -> CompiledGraph:
     for name in spec.blocks:
         for pname, port in outs[name].items():
             if not port.diagnostic and (name, pname) not in used_outputs:
-                problems.append(f"unused output {name}.{pname} (connect it, expose it, or mark it diagnostic)")
+                problems.append(
+                    f"unused output {name}.{pname} (connect it, expose it, or mark it diagnostic)"
+                )
 
     order: tuple[str, ...] = ()
     if not problems:

@@ -155,7 +155,16 @@ def build_loop(tag: str, lp: LoopParams, qp_solver: QpSolver | None = None) -> G
     blocks: dict[str, Block[Any]] = {
         "ai": AnalogInput(lp.pv_lo, lp.pv_hi),
         "spl": SetpointLimiter(lp.ts_s, lp.sp_init),
-        "dmc": Dmc(lp.step_response, lp.ts_s, lp.p, lp.m, lp.move_suppression, lp.output_weight, lp.out_init, qp_solver),
+        "dmc": Dmc(
+            lp.step_response,
+            lp.ts_s,
+            lp.p,
+            lp.m,
+            lp.move_suppression,
+            lp.output_weight,
+            lp.out_init,
+            qp_solver,
+        ),
         "yhat": ModelPredictor(lp.step_response, lp.out_init),
         "peaks": PeakDetector(
             lp.ts_s,
@@ -214,8 +223,22 @@ def build_loop(tag: str, lp: LoopParams, qp_solver: QpSolver | None = None) -> G
         "shift.y -> ao.x",
     ]
     for port in (
-        "sp_change", "valid", "onsets", "n_detected", "first_peak", "y1", "yhat1", "second_peak",
-        "y2", "yhat2", "done", "complete", "direction", "overshoot", "iae", "diverging",
+        "sp_change",
+        "valid",
+        "onsets",
+        "n_detected",
+        "first_peak",
+        "y1",
+        "yhat1",
+        "second_peak",
+        "y2",
+        "yhat2",
+        "done",
+        "complete",
+        "direction",
+        "overshoot",
+        "iae",
+        "diverging",
     ):
         wiring.append(f"peaks.{port} -> weights.{port}")
     sp0 = lp.sp_init

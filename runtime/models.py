@@ -41,7 +41,9 @@ def _horizon(tau_s: float, theta_s: float, ts_s: float) -> int:
     return min(MAX_MODEL_LENGTH, math.ceil((theta_s + 12.0 * tau_s) / ts_s) + 10)
 
 
-def fopdt(k: float, tau_s: float, theta_s: float, ts_s: float, n: int | None = None, tolerance: float = 0.001) -> FloatArray:
+def fopdt(
+    k: float, tau_s: float, theta_s: float, ts_s: float, n: int | None = None, tolerance: float = 0.001
+) -> FloatArray:
     """Step response of k·e^{−θs}/(τs+1); length n, or settled to ``tolerance`` + 5 samples."""
     return _trim(fopdt_step(k, tau_s, theta_s, ts_s, n or _horizon(tau_s, theta_s, ts_s)), n, tolerance)
 
@@ -57,7 +59,9 @@ def sopdt(
 ) -> FloatArray:
     """Step response of k·e^{−θs}/((τ₁s+1)(τ₂s+1)) (τ₂ = τ₁ if None)."""
     slow = tau_s + (tau_s if tau2_s is None else tau2_s)
-    return _trim(sopdt_step(k, tau_s, tau2_s, theta_s, ts_s, n or _horizon(slow, theta_s, ts_s)), n, tolerance)
+    return _trim(
+        sopdt_step(k, tau_s, tau2_s, theta_s, ts_s, n or _horizon(slow, theta_s, ts_s)), n, tolerance
+    )
 
 
 def transfer_function(
@@ -109,7 +113,9 @@ def step_test(
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read the step test: {exc.strerror}") from exc
     if not rows or "t_s" not in rows[0] or "y" not in rows[0]:
-        raise ConfigError(f"{path}: expected CSV columns 't_s' and 'y', got {list(rows[0]) if rows else 'no rows'}")
+        raise ConfigError(
+            f"{path}: expected CSV columns 't_s' and 'y', got {list(rows[0]) if rows else 'no rows'}"
+        )
     try:
         t = np.array([float(r["t_s"]) for r in rows])
         y = np.array([float(r["y"]) for r in rows])
@@ -120,7 +126,9 @@ def step_test(
     if np.any(np.diff(t) <= 0.0):
         raise ConfigError(f"{path}: expected strictly increasing t_s")
     if t[0] > 0.0 or t[-1] <= ts_s:
-        raise ConfigError(f"{path}: expected the record to start at t_s ≤ 0 and last more than one scan period")
+        raise ConfigError(
+            f"{path}: expected the record to start at t_s ≤ 0 and last more than one scan period"
+        )
     if step_size == 0.0 or not math.isfinite(step_size):
         raise ConfigError(f"{path}: expected a non-zero step_size, got {step_size}")
     y0 = float(np.interp(0.0, t, y))

@@ -14,7 +14,13 @@ from blocks.step_model import FloatArray
 
 
 def daqp_solver(
-    h: FloatArray, g: FloatArray, a: FloatArray, a_lo: FloatArray, a_hi: FloatArray, x_lo: FloatArray, x_hi: FloatArray
+    h: FloatArray,
+    g: FloatArray,
+    a: FloatArray,
+    a_lo: FloatArray,
+    a_hi: FloatArray,
+    x_lo: FloatArray,
+    x_hi: FloatArray,
 ) -> FloatArray | None:
     """min ½xᵀHx + gᵀx s.t. x_lo ≤ x ≤ x_hi, a_lo ≤ A·x ≤ a_hi, by daqp; None unless solved."""
     import daqp
@@ -29,7 +35,13 @@ def daqp_solver(
 
 
 def quadprog_solver(
-    h: FloatArray, g: FloatArray, a: FloatArray, a_lo: FloatArray, a_hi: FloatArray, x_lo: FloatArray, x_hi: FloatArray
+    h: FloatArray,
+    g: FloatArray,
+    a: FloatArray,
+    a_lo: FloatArray,
+    a_hi: FloatArray,
+    x_lo: FloatArray,
+    x_hi: FloatArray,
 ) -> FloatArray | None:
     """The same problem by quadprog (Goldfarb–Idnani); used as the benchmark's comparison."""
     import quadprog

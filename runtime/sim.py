@@ -16,6 +16,8 @@ from typing import Any
 import numpy as np
 
 from blocks import modes, status
+from blocks.peak_detector import EV_FIRST_PEAK, EV_ONSETS, EV_SECOND_PEAK, EV_SP_CHANGE
+from blocks.weight_updater import ROLLED_BACK
 from blocks.step_model import FloatArray
 from configs.schema import FopdtModel, PlantConfig, ScenarioConfig, SopdtModel, StepTestModel, TfModel
 from plant_sim import (
@@ -73,7 +75,9 @@ def plant_model(model: FopdtModel | SopdtModel | TfModel | StepTestModel) -> Fop
         return Sopdt(model.k, model.tau_s, model.tau2_s, model.theta_s)
     if isinstance(model, TfModel):
         return TransferFunction(tuple(model.num), tuple(model.den), model.theta_s)
-    raise ConfigError("plant.model: expected fopdt, sopdt or tf (a recorded step test cannot be simulated), got step_test")
+    raise ConfigError(
+        "plant.model: expected fopdt, sopdt or tf (a recorded step test cannot be simulated), got step_test"
+    )
 
 
 def build_plant(cfg: PlantConfig, ts_s: float, u0: float, seed: int) -> PlantSimulator:
@@ -93,12 +97,14 @@ def build_plant(cfg: PlantConfig, ts_s: float, u0: float, seed: int) -> PlantSim
         measurement_noise_std=cfg.measurement_noise_std,
         actuator_noise_std=cfg.actuator_noise_std,
         disturbances=dist,
-        input_nonlinearity=PiecewiseLinear(tuple(tuple(p) for p in nl.points)) if nl is not None else None,  # type: ignore[arg-type]
+        input_nonlinearity=PiecewiseLinear(tuple((x, y) for x, y in nl.points)) if nl is not None else None,
         seed=seed,
     )
 
 
-def run_scenario(cfg: ScenarioConfig, base_dir: Path, *, adapt: bool = True, seed: int | None = None) -> SimResult:
+def run_scenario(
+    cfg: ScenarioConfig, base_dir: Path, *, adapt: bool = True, seed: int | None = None
+) -> SimResult:
     """Run a scenario in simulated time; ``adapt=False`` is plain DMC on the same plant and noise."""
     ts = cfg.scan_period_s
     loop = cfg.loop
@@ -111,22 +117,21 @@ def run_scenario(cfg: ScenarioConfig, base_dir: Path, *, adapt: bool = True, see
     n = round(cfg.duration_s / ts)
     schedule = {round(s.t_s / ts): s.sp for s in cfg.setpoints}
     sp_block, sp_port = tag_ref(tag, "spl.sp_target")
-    cols = {c: np.full(n, np.nan) for c in TREND_COLUMNS}
+    cols: dict[str, list[float]] = {c: [] for c in TREND_COLUMNS}
     refs = {c: tag_ref(tag, r) for c, r in _RECORD.items()}
     # Recording reads outputs by block position: this loop is the hot path of every study.
     idx = {b: ex.position(b) for b in ex.order}
-    rec = [(cols[c], idx[b], p) for c, (b, p) in refs.items()]
-    pv_col = cols["pv"]
-    t_col = cols["t_s"]
+    rec = [(cols[c].append, idx[b], p) for c, (b, p) in refs.items()]
+    pv_col = cols["pv"].append
+    t_col = cols["t_s"].append
     outputs = ex.outputs
     pv_ch = f"{tag}.pv"
     mv_ch = f"{tag}.mv"
     peaks = idx[tag_ref(tag, "peaks.yp")[0]]
     weights = idx[tag_ref(tag, "weights.a")[0]]
-    events: list[dict[str, Any]] = []
-    updates: list[dict[str, float]] = []
-    change_k = 0
-    last_w = (1.0, 1.0, 0)
+    # The detector's event bits say in one integer whether a scan had a peak or an onset; only
+    # those scans are looked at further, after the run.
+    event_scans: list[tuple[int, dict[str, Any]]] = []
     for k in range(n):
         sp = schedule.get(k)
         if sp is not None:
@@ -135,23 +140,15 @@ def run_scenario(cfg: ScenarioConfig, base_dir: Path, *, adapt: bool = True, see
         w = ex.scan({pv_ch: (y, status.GOOD)})
         plant.apply(w[mv_ch])
         plant.advance()
-        t_col[k] = k * ts
-        pv_col[k] = y
-        for col, bi, p in rec:
-            col[k] = outputs[bi][p]
+        t_col(k * ts)
+        pv_col(y)
+        for append, bi, p in rec:
+            append(outputs[bi][p])
         po = outputs[peaks]
-        if po["sp_change"]:
-            change_k = k
-        for pulse, kind in (("onsets", "onset"), ("first_peak", "first_peak"), ("second_peak", "second_peak")):
-            if po[pulse]:
-                _peak_events(events, po, kind, change_k, ts)
-        wo = outputs[weights]
-        cur = (wo["a"], wo["b"], wo["n"])
-        if cur != last_w:
-            kind = "rollback" if wo["adapt_state"] == 5 else "update"
-            updates.append({"t_s": k * ts, "a": cur[0], "b": cur[1], "n": cur[2]})
-            events.append({"t_s": k * ts, "kind": kind, "signal": "", "value": cur[0]})
-            last_w = cur
+        if po["events"]:
+            event_scans.append((k, dict(po)))
+    trend = {c: np.asarray(v, dtype=float) for c, v in cols.items()}
+    events, updates = _events(trend, event_scans, ts)
     wo = outputs[weights]
     final = {
         "a": float(wo["a"]),
@@ -162,20 +159,40 @@ def run_scenario(cfg: ScenarioConfig, base_dir: Path, *, adapt: bool = True, see
         "dead_time_hint": int(wo["dead_time_hint"]),
         "mode": int(outputs[idx[tag_ref(tag, "dmc.out")[0]]]["mode_actual"]),
     }
-    return SimResult(trend=cols, events=events, updates=updates, final=final)
+    return SimResult(trend=trend, events=events, updates=updates, final=final)
 
 
-def _peak_events(events: list[dict[str, Any]], po: dict[str, Any], kind: str, change_k: int, ts: float) -> None:
-    if kind == "onset":
-        pairs = (("y", "y_onset_k", "yp"), ("yhat", "yhat_onset_k", "yhatp"))
-        for sig, kk, _ in pairs:
-            events.append({"t_s": (change_k + po[kk]) * ts, "kind": "onset", "signal": sig, "value": math.nan})
-        return
-    i = "1" if kind == "first_peak" else "2"
-    for sig in ("y", "yhat"):
-        events.append(
-            {"t_s": (change_k + po[f"{sig}{i}_k"]) * ts, "kind": kind, "signal": sig, "value": float(po[f"{sig}{i}"])}
-        )
+def _events(
+    trend: dict[str, FloatArray], event_scans: list[tuple[int, dict[str, Any]]], ts: float
+) -> tuple[list[dict[str, Any]], list[dict[str, float]]]:
+    """Onset, peak, update and rollback events from the detector's event scans and the weights."""
+    events: list[dict[str, Any]] = []
+    change_k = 0
+    for k, po in event_scans:
+        bits = po["events"]
+        if bits & EV_SP_CHANGE:
+            change_k = k
+        if bits & EV_ONSETS:
+            for sig in ("y", "yhat"):
+                t = (change_k + po[f"{sig}_onset_k"]) * ts
+                events.append({"t_s": t, "kind": "onset", "signal": sig, "value": math.nan})
+        for bit, kind, i in ((EV_FIRST_PEAK, "first_peak", "1"), (EV_SECOND_PEAK, "second_peak", "2")):
+            if bits & bit:
+                for sig in ("y", "yhat"):
+                    t = (change_k + po[f"{sig}{i}_k"]) * ts
+                    events.append({"t_s": t, "kind": kind, "signal": sig, "value": float(po[f"{sig}{i}"])})
+    updates: list[dict[str, float]] = []
+    a, b, n, state = trend["a"], trend["b"], trend["n"], trend["adapt_state"]
+    last = (1.0, 1.0, 0.0)
+    for k in range(len(a)):
+        cur = (float(a[k]), float(b[k]), float(n[k]))
+        if cur != last:
+            kind = "rollback" if state[k] == ROLLED_BACK else "update"
+            updates.append({"t_s": k * ts, "a": cur[0], "b": cur[1], "n": int(cur[2])})
+            events.append({"t_s": k * ts, "kind": kind, "signal": "", "value": cur[0]})
+            last = cur
+    events.sort(key=lambda e: e["t_s"])
+    return events, updates
 
 
 def mode_name(code: float) -> str:

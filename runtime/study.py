@@ -60,7 +60,7 @@ def _run_summary(cfg: ScenarioConfig, base_dir: Path, res: SimResult) -> dict[st
     k, theta = model_k_theta(cfg, base_dir)
     steps = analysis.step_metrics(res.trend, ts, cfg.loop.sp_init)
     stable = analysis.is_stable(res.trend, cfg.plant.measurement_noise_std)
-    final = dict(res.final)
+    final: dict[str, Any] = dict(res.final)
     final["adapt_state_name"] = STATES.get(int(final["adapt_state"]), "?")
     run = analysis.summary_run(final, steps, stable, res.updates, k, theta, ts)
     run["final_state"] = final["adapt_state_name"]
@@ -102,11 +102,14 @@ def short_table(study: Study) -> str:
     for name, run in study.summary["runs"].items():
         os_ = " ".join(f"{s['overshoot_pct']:.1f}" for s in run["steps"])
         lines.append(
-            f"{name:<5} {('yes' if run['stable'] else 'NO'):<7} {run['a']:>8.4f} {run['b']:>6.3f} {run['n']:>4d}"
+            f"{name:<5} {('yes' if run['stable'] else 'NO'):<7}"
+            f" {run['a']:>8.4f} {run['b']:>6.3f} {run['n']:>4d}"
             f" {run['iae_total']:>9.2f}  {os_}"
         )
     awo = study.summary["runs"]["awo"]
     sm = awo["suggested_model"]
-    lines.append(f"AWO state: {awo['final_state']} ({awo['final_reason'] or '-'});"
-                 f" suggested model k = {sm['k']:.4g}, theta = {sm['theta_s']:.4g} s")
+    lines.append(
+        f"AWO state: {awo['final_state']} ({awo['final_reason'] or '-'});"
+        f" suggested model k = {sm['k']:.4g}, theta = {sm['theta_s']:.4g} s"
+    )
     return "\n".join(lines)

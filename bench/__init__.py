@@ -1,0 +1,11 @@
+"""Benchmarks for ``make bench``: closed-loop throughput and the constrained DMC move.
+
+Each benchmark prints its figures beside a baseline measured in the same run, and a PASS/MISS line
+per goal. A missed goal is a result, not a failure: the process exits 0 unless something crashes.
+
+- :mod:`bench.closed_loop`: :func:`runtime.sim.run_scenario` on ``configs/paper/sim_a.yaml`` (plain
+  DMC and AWO-DMC) against a plain per-sample numpy loop of the same math.
+- :mod:`bench.qp`: the DMC-shaped QP at m = 10 by daqp and quadprog against the unconstrained move,
+  and one constrained ``Dmc.step`` against an unconstrained one.
+- :mod:`bench.timing`: the timer, the statistics and the report types the two share.
+"""

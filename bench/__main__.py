@@ -1,0 +1,64 @@
+"""``python -m bench``: run every benchmark and print one compact report.
+
+The header names the machine, so figures from different runs can be told apart. Goals print PASS or
+MISS and never change the exit status; an exception (a crash, or a benchmark's own sanity check
+failing) propagates and exits non-zero.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from importlib.metadata import PackageNotFoundError, version
+
+from bench import closed_loop, qp
+from bench.timing import Section
+
+BENCHMARKS: tuple[Callable[[], Section], ...] = (closed_loop.run, qp.run)
+
+
+def _version(dist: str) -> str:
+    try:
+        return version(dist)
+    except PackageNotFoundError:
+        return "absent"
+
+
+def header() -> list[str]:
+    """Machine, interpreter and the versions that decide the numerical figures."""
+    cpus = os.cpu_count()
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else cpus
+    libs = ", ".join(f"{d} {_version(d)}" for d in ("numpy", "scipy", "daqp", "quadprog"))
+    return [
+        "softdcs bench",
+        f"machine: {platform.platform()} ({platform.machine()}), {cpus} CPUs ({usable} usable)",
+        f"python:  {platform.python_implementation()} {platform.python_version()}; {libs}",
+    ]
+
+
+def main() -> int:
+    t0 = time.perf_counter_ns()
+    out = sys.stdout
+    for line in header():
+        out.write(line + "\n")
+    goals = []
+    for bench in BENCHMARKS:
+        sec = bench()
+        out.write(f"\n== {sec.title}\n")
+        for line in sec.lines:
+            out.write(line + "\n")
+        goals.extend(sec.goals)
+        out.flush()
+    out.write("\n== goals\n")
+    for goal in goals:
+        out.write(goal.line() + "\n")
+    passed = sum(g.passed for g in goals)
+    out.write(f"{passed}/{len(goals)} goals met; bench took {(time.perf_counter_ns() - t0) / 1e9:.1f} s\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
