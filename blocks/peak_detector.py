@@ -287,8 +287,7 @@ class PeakDetector:
                 self._track(st.tyhat, yhatp, k, st)
             if y_ok:
                 e_rel = sgn * (y_bar - st.r) / st.dr
-                if e_rel > st.overshoot:
-                    st.overshoot = e_rel
+                st.overshoot = max(st.overshoot, e_rel)
                 st.iae += abs(st.r - y_bar) * self.ts_s / st.dr
             if st.valid:
                 ty, tyhat = st.ty, st.tyhat
@@ -436,6 +435,5 @@ class PeakDetector:
                 st.diverge_sent = True
                 return True
             return False
-        if abs(e) > st.e_amp:
-            st.e_amp = abs(e)
+        st.e_amp = max(st.e_amp, abs(e))
         return False

@@ -327,10 +327,10 @@ class WeightUpdater:
     def _learn(self, st: WeightUpdaterState, inputs: Inputs) -> WeightUpdaterState:
         if not (inputs["onsets"] or inputs["first_peak"] or inputs["second_peak"]):
             # Most scans of a transient: nothing new measured, only the "going badly" test.
-            if st.learning and st.proposal is not None and not st.online:
-                if float(inputs["overshoot"]) > self.overshoot_limit or inputs["diverging"]:
-                    st.online = True
-                    return self._apply(st, now=True)
+            going_badly = float(inputs["overshoot"]) > self.overshoot_limit or inputs["diverging"]
+            if st.learning and st.proposal is not None and not st.online and going_badly:
+                st.online = True
+                return self._apply(st, now=True)
             return st
         a, b, n = st.proposal if st.proposal is not None else self._weights(st)
         hint = st.dead_time_hint

@@ -10,9 +10,9 @@ One scan (:meth:`Executor.scan`):
 6. return the plant write (one value per I/O output channel).
 
 Nothing here reads a clock or does I/O: the caller (the simulated-time runner, or the live scan
-engine) owns both and passes the scan's read in and takes the write out. Wiring is resolved once, at construction,
-into straight-line Python (``Executor.source``) — as a PLC compiles its function block diagram — so a
-scan is ``step`` calls and dictionary stores with no interpretation of the graph.
+engine) owns both and passes the scan's read in and takes the write out. Wiring is resolved once,
+at construction, into straight-line Python (``Executor.source``) — as a PLC compiles its function
+block diagram — so a scan is ``step`` calls and dictionary stores with no interpretation of the graph.
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ class Executor:
             "nan": math.nan,
             "inf": math.inf,
         }
-        exec(compile(self.source, f"<scan of {len(self.order)} blocks>", "exec"), namespace)  # noqa: S102
+        exec(compile(self.source, f"<scan of {len(self.order)} blocks>", "exec"), namespace)
         self._run = namespace["make_scan"](self)
         self._commands: list[Command] = []
         self.scan_count = 0
@@ -157,13 +157,10 @@ class Executor:
                 else:
                     lines.append(f"        {store}o[{port!r}]")
         lines.extend(delayed)
-        for b, p, port in (
-            (b, p, port)
-            for b in self.order
-            for p, port in self.graph.inputs[b].items()
-            if port.pulse and (b, p) not in self.graph.driven
-        ):
-            lines.append(f"        in{idx[b]}[{p!r}] = {port.default!r}")
+        for blk in self.order:
+            for pname, in_port in self.graph.inputs[blk].items():
+                if in_port.pulse and (blk, pname) not in self.graph.driven:
+                    lines.append(f"        in{idx[blk]}[{pname!r}] = {in_port.default!r}")
         writes = ", ".join(f"{ch!r}: outputs[{i}][{p!r}]" for ch, i, p in self._io_out)
         lines.append(f"        return {{{writes}}}")
         lines.append("    return scan")

@@ -17,8 +17,8 @@ import numpy as np
 
 from blocks import modes, status
 from blocks.peak_detector import EV_FIRST_PEAK, EV_ONSETS, EV_SECOND_PEAK, EV_SP_CHANGE
-from blocks.weight_updater import ROLLED_BACK
 from blocks.step_model import FloatArray
+from blocks.weight_updater import ROLLED_BACK
 from configs.schema import FopdtModel, PlantConfig, ScenarioConfig, SopdtModel, StepTestModel, TfModel
 from plant_sim import (
     Fopdt,
