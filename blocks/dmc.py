@@ -66,7 +66,7 @@ import numpy as np
 from blocks import modes, status
 from blocks.base import Inputs, Outputs, Port
 from blocks.limits import limit_move
-from blocks.step_model import FloatArray, advance, extended_step
+from blocks.step_model import FloatArray, FreeResponseViews, extended_step
 
 QpSolver = Callable[
     [FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray],
@@ -77,6 +77,7 @@ a_lo ≤ A·x ≤ a_hi; ``None`` when infeasible or failed. :func:`runtime.qp.da
 
 _INF = math.inf
 _EPS = 1e-9
+_BAD_BIT = 0x80000000  # OPC UA severity Bad (blocks.status.is_bad, inlined on the hot path)
 
 
 @dataclass(slots=True)
@@ -180,7 +181,7 @@ class Dmc:
         # Δu = K₁·((r − d)·1 − F[1…p]) = ΣK₁·(r − d) − K₁·F[1…p]: one dot product on the fast path.
         self._k1_sum = float(self._k1.sum())
         self._tril = np.tril(np.ones((m, m)))
-        self._no_limit = np.full(m, _INF)
+        self._views: FreeResponseViews | None = None
 
     def initial_state(self) -> DmcState:
         """Uninitialised: the first usable PV sets the free response (steady state assumed)."""
@@ -193,8 +194,11 @@ class Dmc:
 
     def step(self, state: DmcState, inputs: Inputs) -> tuple[Outputs, DmcState]:
         pv = float(inputs["pv"])
-        pv_ok = status.usable(pv, int(inputs["pv_status"]))
+        pv_ok = not (int(inputs["pv_status"]) & _BAD_BIT) and math.isfinite(pv)
         free = state.free
+        views = self._views
+        if views is None or views.free is not free:
+            views = self._views = FreeResponseViews(free, self.p)
         if not state.initialized and pv_ok:
             free[:] = pv
             state.initialized = True
@@ -210,7 +214,7 @@ class Dmc:
         target = int(inputs["mode_target"])
         if target == modes.OOS:
             mode = modes.OOS
-        elif status.is_bad(int(inputs["out_path_status"])):
+        elif int(inputs["out_path_status"]) & _BAD_BIT:
             mode = modes.IMAN
         elif not pv_ok or not initialized:
             mode = modes.MAN
@@ -221,7 +225,11 @@ class Dmc:
         yhat = float(free[0])
         bias = pv - yhat if pv_ok else math.nan
         if mode == modes.AUTO:
-            u, limited, qp_used = self._auto_move(free, bias, float(inputs["sp"]), u_prev, hi, lo, up, dn)
+            if hi == _INF and lo == -_INF and up == _INF and dn == _INF:
+                u = u_prev + self._k1_sum * (float(inputs["sp"]) - bias) - float(self._k1.dot(views.horizon))
+                limited = False
+            else:
+                u, limited, qp_used = self._auto_move(free, bias, float(inputs["sp"]), u_prev, hi, lo, up, dn)
             state.man_target = u
         elif mode == modes.MAN:
             cmd = float(inputs["out_man"])
@@ -233,7 +241,7 @@ class Dmc:
             state.man_target = u_prev
 
         if initialized:
-            advance(free, self._s_ext, u - u_prev)
+            views.advance(self._s_ext, u - u_prev)
         state.out = u
         if mode == modes.OOS:
             out_status = status.BAD_OUT_OF_SERVICE
@@ -270,9 +278,6 @@ class Dmc:
         up: float,
         dn: float,
     ) -> tuple[float, bool, bool]:
-        if hi == _INF and lo == -_INF and up == _INF and dn == _INF:
-            du = self._k1_sum * (sp - bias) - float(self._k1 @ free[1 : self.p + 1])
-            return u_prev + du, False, False
         e = (sp - bias) - free[1 : self.p + 1]
         moves = self.gain @ e
         pos = u_prev + np.cumsum(moves)

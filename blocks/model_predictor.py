@@ -30,7 +30,7 @@ from typing import ClassVar
 import numpy as np
 
 from blocks.base import Inputs, Outputs, Port
-from blocks.step_model import FloatArray, advance, extended_step
+from blocks.step_model import FloatArray, FreeResponseViews, extended_step
 
 
 @dataclass(slots=True)
@@ -64,6 +64,7 @@ class ModelPredictor:
             raise ValueError("step_response must be a non-empty 1-D vector of finite numbers")
         self._s_ext = extended_step(s)
         self.u_init = float(u_init)
+        self._views: FreeResponseViews | None = None
 
     def initial_state(self) -> ModelPredictorState:
         return ModelPredictorState(np.zeros(self._s_ext.size), self.u_init, False)
@@ -79,7 +80,10 @@ class ModelPredictor:
             state.free[:] = y0
             state.initialized = True
         free = state.free
+        views = self._views
+        if views is None or views.free is not free:
+            views = self._views = FreeResponseViews(free, 1)
         yhat = float(free[0])
-        advance(free, self._s_ext, u - state.u_last)
+        views.advance(self._s_ext, u - state.u_last)
         state.u_last = u
         return {"yhat": yhat}, state

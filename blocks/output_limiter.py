@@ -37,7 +37,7 @@ from blocks.limits import limit_move
 _INF = math.inf
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class OutputLimiterState:
     """Last output (NaN before the first finite request)."""
 
@@ -92,4 +92,5 @@ class OutputLimiter:
         dn = r_dn * self.ts_s if r_dn > 0.0 else _INF
         out, limited = limit_move(x, last, float(inputs["hi"]), float(inputs["lo"]), up, dn)
         st = status.GOOD_CLAMPED if limited else status.GOOD
-        return {"out": out, "out_status": st, "limited": limited}, OutputLimiterState(out)
+        state.last = out
+        return {"out": out, "out_status": st, "limited": limited}, state

@@ -57,9 +57,9 @@ from blocks.base import Inputs, Outputs, Port
 _INF = math.inf
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class OutputWeightingState:
-    """Last u and u_p, the references and whether they follow (not in AUTO)."""
+    """Last u and u_p, the references and whether they follow (updated in place by ``step``)."""
 
     u_last: float
     up_last: float
@@ -125,6 +125,19 @@ class OutputWeighting:
         o = self.out_init
         return OutputWeightingState(o, o, o, o, True)
 
+    @staticmethod
+    def _keep(
+        state: OutputWeightingState, u: float, up: float, u_ref: float, up_ref: float, tracking: bool
+    ) -> OutputWeightingState:
+        state.u_last, state.up_last, state.u_ref, state.up_ref, state.tracking = (
+            u,
+            up,
+            u_ref,
+            up_ref,
+            tracking,
+        )
+        return state
+
     def step(self, state: OutputWeightingState, inputs: Inputs) -> tuple[Outputs, OutputWeightingState]:
         a = float(inputs["a"])
         b = float(inputs["b"])
@@ -157,7 +170,7 @@ class OutputWeighting:
                 "u_rate_dn": r_dn * inv_a,
                 "u_man": u + (cmd - up) * inv_a,
             }
-            return outputs, OutputWeightingState(u, up, u_ref, up_ref, tracking)
+            return outputs, self._keep(state, u, up, u_ref, up_ref, tracking)
         u_hi = _inverse(float(inputs["out_hi_lim"]), u_ref, up_ref, a, b)
         u_lo = _inverse(float(inputs["out_lo_lim"]), u_ref, up_ref, a, b)
         u_here = _inverse(up, u_ref, up_ref, a, b)
@@ -172,4 +185,4 @@ class OutputWeighting:
             "u_rate_dn": u_rate_dn,
             "u_man": u_man,
         }
-        return outputs, OutputWeightingState(u, up, u_ref, up_ref, tracking)
+        return outputs, self._keep(state, u, up, u_ref, up_ref, tracking)

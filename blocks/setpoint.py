@@ -38,7 +38,7 @@ from blocks.base import Inputs, Outputs, Port
 _INF = math.inf
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class SetpointLimiterState:
     """Last working setpoint (NaN before the first usable target)."""
 
@@ -98,4 +98,5 @@ class SetpointLimiter:
                 sp = last - r_dn * self.ts_s
             sp = min(max(sp, lo), hi)
         st = status.GOOD if sp == target else status.GOOD_CLAMPED
-        return {"sp": sp, "sp_status": st, "sp_goal": want}, SetpointLimiterState(sp)
+        state.sp = sp
+        return {"sp": sp, "sp_status": st, "sp_goal": want}, state

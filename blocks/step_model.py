@@ -76,3 +76,27 @@ def advance(free: FloatArray, s_ext: FloatArray, du: float) -> None:
     free[:-1] = free[1:]  # numpy copies overlapping slices correctly
     if du != 0.0:
         free += s_ext * du
+
+
+class FreeResponseViews:
+    """Views into one free-response array, made once and reused while the array is the same.
+
+    Slicing costs as much as the arithmetic on these short vectors; a block keeps one of these per
+    state array it steps (views cannot live in the state: a deep copy would detach them).
+    """
+
+    __slots__ = ("free", "head", "horizon", "tail", "tmp")
+
+    def __init__(self, free: FloatArray, p: int) -> None:
+        self.free = free
+        self.head = free[:-1]
+        self.tail = free[1:]
+        self.horizon = free[1 : p + 1]
+        self.tmp = np.empty_like(free)
+
+    def advance(self, s_ext: FloatArray, du: float) -> None:
+        """F_k → F_{k+1} in place (see :func:`advance`)."""
+        np.copyto(self.head, self.tail)
+        if du != 0.0:
+            np.multiply(s_ext, du, out=self.tmp)
+            np.add(self.free, self.tmp, out=self.free)

@@ -4,12 +4,18 @@
 
     plant PV ─► ai ─► dmc ─► awo ─► shift ─► ao ─► plant MV
                  │     ▲  │    ▲ (u-space limits, next scan)
-                 │   spl  └► yhat ─► peaks ─► weights ─(a, b)─► awo
-                 └────────────────────┘          └──(n)──► shift
+                 │   spl  └(ŷ)─► peaks ─► weights ─(a, b)─► awo
+                 └─────────────────┘          └──(n)──► shift
 
-``ai`` AnalogInput, ``spl`` SetpointLimiter, ``dmc`` Dmc, ``yhat`` ModelPredictor, ``peaks``
-PeakDetector, ``weights`` WeightUpdater, ``awo`` OutputWeighting, ``shift`` DeadTimeShifter, ``ao``
-OutputLimiter. Block names are prefixed with the loop tag, so many loops share one graph.
+``ai`` AnalogInput, ``spl`` SetpointLimiter, ``dmc`` Dmc, ``peaks`` PeakDetector, ``weights``
+WeightUpdater, ``awo`` OutputWeighting, ``shift`` DeadTimeShifter, ``ao`` OutputLimiter. Block names
+are prefixed with the loop tag, so many loops share one graph.
+
+ŷ — the nominal model driven by the controller output — is the DMC's own free response F_k[0]:
+the same model, advanced by the moves actually applied, so y − ŷ is exactly the DMC's bias
+(ALGORITHM.md §2). A separate :class:`blocks.model_predictor.ModelPredictor` would compute the
+same vector a second time (a quarter of the scan budget); it is the block to use when the AWO layer
+sits on a controller that has no model of its own.
 
 :data:`TAGS` maps each operator parameter (Foundation Fieldbus names) to the block inputs it sets —
 OUT_HI_LIM, for example, sets both the weighting (which maps it into the DMC's units) and the final
@@ -29,7 +35,6 @@ from blocks.analog_input import AnalogInput
 from blocks.base import Block
 from blocks.dead_time_shifter import DeadTimeShifter
 from blocks.dmc import Dmc, QpSolver
-from blocks.model_predictor import ModelPredictor
 from blocks.output_limiter import OutputLimiter
 from blocks.output_weighting import OutputWeighting
 from blocks.peak_detector import PeakDetector
@@ -122,7 +127,7 @@ TAGS: tuple[TagDef, ...] = (
     TagDef("OUT_RATE_UP", "real", "ao.rate_up", ("awo.out_rate_up", "ao.rate_up"), "per_s_out", "0 = none"),
     TagDef("OUT_RATE_DN", "real", "ao.rate_dn", ("awo.out_rate_dn", "ao.rate_dn"), "per_s_out", "0 = none"),
     TagDef("ADAPT_ENABLE", "bool", "weights.adapt_enable", ("weights.adapt_enable",)),
-    TagDef("YHAT", "real", "yhat.yhat", unit_of="pv", doc="nominal model output"),
+    TagDef("YHAT", "real", "dmc.yhat", unit_of="pv", doc="nominal model output ŷ"),
     TagDef("U", "real", "dmc.out", unit_of="out", doc="DMC output before weighting"),
     TagDef("UP", "real", "awo.up", unit_of="out", doc="weighted output before the shift"),
     TagDef("A", "real", "weights.a"),
@@ -165,7 +170,6 @@ def build_loop(tag: str, lp: LoopParams, qp_solver: QpSolver | None = None) -> G
             lp.out_init,
             qp_solver,
         ),
-        "yhat": ModelPredictor(lp.step_response, lp.out_init),
         "peaks": PeakDetector(
             lp.ts_s,
             window_s,
@@ -197,19 +201,17 @@ def build_loop(tag: str, lp: LoopParams, qp_solver: QpSolver | None = None) -> G
     wiring = [
         "ai.pv -> dmc.pv",
         "ai.pv_status -> dmc.pv_status",
-        "ai.pv -> yhat.y_init",
         "ai.pv -> peaks.y",
         "ai.pv_status -> peaks.y_status",
         "ai.pv_status -> weights.pv_status",
         "spl.sp -> dmc.sp",
         "spl.sp_goal -> peaks.sp",
-        "dmc.out -> yhat.u",
         "dmc.out -> awo.u",
         "dmc.in_auto -> awo.in_auto",
         "dmc.in_auto -> weights.in_auto",
         "dmc.in_auto -> shift.enable",
         "dmc.limited -> weights.limited",
-        "yhat.yhat -> peaks.yhat",
+        "dmc.yhat -> peaks.yhat",
         "peaks.sp_change -> awo.sp_change",
         "weights.a -> awo.a",
         "weights.b -> awo.b",

@@ -8,7 +8,9 @@ k the controller sees y(k) (which depends on inputs up to k−1) and its output 
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import operator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,7 +45,7 @@ TREND_COLUMNS = (
 _RECORD: dict[str, str] = {
     "sp": "spl.sp",
     "sp_target": "spl.sp_goal",
-    "yhat": "yhat.yhat",
+    "yhat": "dmc.yhat",
     "yp": "peaks.yp",
     "yhatp": "peaks.yhatp",
     "u": "dmc.out",
@@ -110,46 +112,56 @@ def run_scenario(
     loop = cfg.loop
     lp = loop.to_params(ts, base_dir)
     if not adapt:
-        lp = type(lp)(**{**lp.__dict__, "awo": type(lp.awo)(**{**lp.awo.__dict__, "enable": False})})
+        lp = dataclasses.replace(lp, awo=dataclasses.replace(lp.awo, enable=False))
     tag = loop.tag
     ex = Executor(compile_graph(build_loop(tag, lp, daqp_solver)))
     plant = build_plant(cfg.plant, ts, loop.out_init, cfg.seed if seed is None else seed)
     n = round(cfg.duration_s / ts)
     schedule = {round(s.t_s / ts): s.sp for s in cfg.setpoints}
     sp_block, sp_port = tag_ref(tag, "spl.sp_target")
-    cols: dict[str, list[float]] = {c: [] for c in TREND_COLUMNS}
     refs = {c: tag_ref(tag, r) for c, r in _RECORD.items()}
-    # Recording reads outputs by block position: this loop is the hot path of every study.
-    idx = {b: ex.position(b) for b in ex.order}
-    rec = [(cols[c].append, idx[b], p) for c, (b, p) in refs.items()]
-    pv_col = cols["pv"].append
-    t_col = cols["t_s"].append
+    # Recording appends scalars to lists: keeping the output dictionaries themselves would defeat
+    # CPython's dictionary free list and was measured twice as slow.
     outputs = ex.outputs
+    per_block: dict[str, list[tuple[str, str]]] = {}
+    for col, (b, p) in refs.items():
+        per_block.setdefault(b, []).append((col, p))
+    # One itemgetter call per block and scan: a C-level tuple of the block's recorded ports.
+    rows: dict[str, list[Any]] = {b: [] for b in per_block}
+    rec = [
+        (rows[b].append, ex.position(b), operator.itemgetter(*(p for _, p in cp)))
+        for b, cp in per_block.items()
+    ]
+    pv_hist: list[float] = []
+    pv_col = pv_hist.append
+    peaks = ex.position(tag_ref(tag, "peaks.yp")[0])
+    event_scans: list[tuple[int, dict[str, Any]]] = []
     pv_ch = f"{tag}.pv"
     mv_ch = f"{tag}.mv"
-    peaks = idx[tag_ref(tag, "peaks.yp")[0]]
-    weights = idx[tag_ref(tag, "weights.a")[0]]
-    # The detector's event bits say in one integer whether a scan had a peak or an onset; only
-    # those scans are looked at further, after the run.
-    event_scans: list[tuple[int, dict[str, Any]]] = []
+    reads: dict[str, tuple[float, int]] = {}
+    scan = ex.scan
+    measure, apply, advance = plant.measure, plant.apply, plant.advance
     for k in range(n):
-        sp = schedule.get(k)
-        if sp is not None:
-            ex.submit(Command(sp_block, sp_port, sp))
-        y = plant.measure()
-        w = ex.scan({pv_ch: (y, status.GOOD)})
-        plant.apply(w[mv_ch])
-        plant.advance()
-        t_col(k * ts)
+        if k in schedule:
+            ex.submit(Command(sp_block, sp_port, schedule[k]))
+        y = measure()
+        reads[pv_ch] = (y, status.GOOD)
+        apply(scan(reads)[mv_ch])
+        advance()
         pv_col(y)
-        for append, bi, p in rec:
-            append(outputs[bi][p])
+        for append, i, get in rec:
+            append(get(outputs[i]))
         po = outputs[peaks]
         if po["events"]:
             event_scans.append((k, dict(po)))
-    trend = {c: np.asarray(v, dtype=float) for c, v in cols.items()}
+    columns = {"t_s": np.arange(n) * ts, "pv": np.asarray(pv_hist, dtype=float)}
+    for b, cp in per_block.items():
+        table = np.asarray(rows[b], dtype=float).reshape(n, len(cp))
+        for j, (col, _) in enumerate(cp):
+            columns[col] = table[:, j]
+    trend = {c: columns[c] for c in TREND_COLUMNS}
     events, updates = _events(trend, event_scans, ts)
-    wo = outputs[weights]
+    wo = ex.outputs[ex.position(tag_ref(tag, "weights.a")[0])]
     final = {
         "a": float(wo["a"]),
         "b": float(wo["b"]),
@@ -157,7 +169,7 @@ def run_scenario(
         "adapt_state": int(wo["adapt_state"]),
         "reason": int(wo["reason"]),
         "dead_time_hint": int(wo["dead_time_hint"]),
-        "mode": int(outputs[idx[tag_ref(tag, "dmc.out")[0]]]["mode_actual"]),
+        "mode": int(ex.output(*tag_ref(tag, "dmc.mode_actual"))),
     }
     return SimResult(trend=trend, events=events, updates=updates, final=final)
 
