@@ -44,7 +44,8 @@ out_path_status status  quality of the output path (readback); Bad → IMAN
 output    kind   meaning
 ========= ====== ===================================================================
 out       real   controller output u(k)
-out_status status Good, GoodClamped (a limit was active), BadOutOfService (OOS)
+out_status status Good, GoodClamped (a limit was active), BadOutOfService (OOS),
+                 UncertainLastUsableValue (AUTO without a finite setpoint: OUT held)
 mode_actual int  MODE_BLK.ACTUAL
 in_auto   bool   actual mode is AUTO
 limited   bool   the limits changed the move this scan (saturation)
@@ -222,14 +223,22 @@ class Dmc:
             mode = modes.AUTO if target == modes.AUTO else modes.MAN
 
         qp_used = False
+        sp_ok = True
         yhat = float(free[0])
         bias = pv - yhat if pv_ok else math.nan
-        if mode == modes.AUTO:
+        sp = float(inputs["sp"])
+        if mode == modes.AUTO and not math.isfinite(sp):
+            # No usable setpoint (none written yet, or a bad one): hold, never feed NaN into F.
+            u, limited = u_prev, False
+            state.man_target = u
+            sp_ok = False
+        elif mode == modes.AUTO:
+            sp_ok = True
             if hi == _INF and lo == -_INF and up == _INF and dn == _INF:
-                u = u_prev + self._k1_sum * (float(inputs["sp"]) - bias) - float(self._k1.dot(views.horizon))
+                u = u_prev + self._k1_sum * (sp - bias) - float(self._k1.dot(views.horizon))
                 limited = False
             else:
-                u, limited, qp_used = self._auto_move(free, bias, float(inputs["sp"]), u_prev, hi, lo, up, dn)
+                u, limited, qp_used = self._auto_move(free, bias, sp, u_prev, hi, lo, up, dn)
             state.man_target = u
         elif mode == modes.MAN:
             cmd = float(inputs["out_man"])
@@ -245,6 +254,8 @@ class Dmc:
         state.out = u
         if mode == modes.OOS:
             out_status = status.BAD_OUT_OF_SERVICE
+        elif not sp_ok:
+            out_status = status.UNCERTAIN_LAST_USABLE_VALUE
         elif limited:
             out_status = status.GOOD_CLAMPED
         else:

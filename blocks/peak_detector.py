@@ -12,7 +12,8 @@ settling time:
 - first peak: the first local maximum above the peak threshold, confirmed once the derivative has
   fallen below the running maximum by the prominence. Each signal's peak is taken at its own time.
 - second peak: after a trough, the next local maximum of the same sign, counted when it exceeds
-  ``second_peak_min`` of the first.
+  ``second_peak_min`` of the first and comes within the first ``second_peak_window`` (fraction)
+  of the window — a disturbance late in the interval is not a second peak.
 - thresholds are relative to |Δr| and never below ``noise_factor`` times the derivative noise,
   estimated (robust EWMA) from y′ while no transient is active — so measurement noise does not
   make peaks.
@@ -143,6 +144,7 @@ class PeakDetector:
     peak_threshold : peak threshold, fraction of |Δr| per second.
     prominence : fall below the running maximum, as a fraction of it, that confirms a peak.
     second_peak_min : smallest second peak, as a fraction of the first.
+    second_peak_window : part of the window (fraction) in which a second peak may occur.
     noise_factor : thresholds are at least this many noise standard deviations.
     noise_alpha : EWMA weight of the noise estimate.
     diverge_ratio, diverge_min, runaway : divergence rule (see the module docstring).
@@ -196,6 +198,7 @@ class PeakDetector:
         peak_threshold: float = 0.002,
         prominence: float = 0.1,
         second_peak_min: float = 0.15,
+        second_peak_window: float = 0.5,
         noise_factor: float = 4.0,
         noise_alpha: float = 0.05,
         diverge_ratio: float = 1.1,
@@ -216,6 +219,7 @@ class PeakDetector:
         self.peak_threshold = float(peak_threshold)
         self.prominence = float(prominence)
         self.second_peak_min = float(second_peak_min)
+        self._second_n = max(1, round(second_peak_window * self.window_n))
         self.noise_factor = float(noise_factor)
         self.noise_alpha = float(noise_alpha)
         self.diverge_ratio = float(diverge_ratio)
@@ -399,7 +403,7 @@ class PeakDetector:
                 t.peak1, t.peak1_k = t.cand, t.cand_k
                 t.cand, t.trough, t.rising = -math.inf, v, False
             return
-        if t.phase == 2:
+        if t.phase == 2 and k <= self._second_n:
             prom = max(self.prominence * t.peak1, st.prom)
             if not t.rising:
                 if v < t.trough:

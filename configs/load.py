@@ -53,8 +53,11 @@ def format_errors(path: Path, exc: ValidationError) -> str:
         expected = _expected(err)
         got = err.get("input")
         text = f"{path}: {where}: expected {expected}"
-        if "got" not in expected and err.get("type") != "missing":
-            text += f", got {got!r}" if not isinstance(got, dict) else ""
+        ctx = err.get("ctx") or {}
+        if err.get("type") == "union_tag_invalid" and "tag" in ctx:
+            text += f", got {ctx['tag']!r}"
+        elif "got" not in expected and err.get("type") != "missing" and not isinstance(got, dict):
+            text += f", got {got!r}"
         lines.append(text)
     return "\n".join(lines)
 

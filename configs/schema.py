@@ -155,6 +155,7 @@ class AwoConfig(Strict):
     peak_threshold: float = Field(0.002, gt=0.0)
     prominence: float = Field(0.1, gt=0.0, lt=1.0)
     second_peak_min: float = Field(0.15, gt=0.0, lt=1.0)
+    second_peak_window: float = Field(0.5, gt=0.0, le=1.0)
     noise_factor: float = Field(4.0, ge=0.0)
 
     @model_validator(mode="after")
@@ -304,13 +305,15 @@ class ScenarioConfig(Strict):
     setpoints: list[SetpointChange] = Field(min_length=1)
     paper: PaperResult | None = None
 
-    @model_validator(mode="after")
-    def _schedule(self) -> ScenarioConfig:
-        times = [s.t_s for s in self.setpoints]
+    @field_validator("setpoints")
+    @classmethod
+    def _schedule(cls, v: list[SetpointChange], info: ValidationInfo) -> list[SetpointChange]:
+        times = [s.t_s for s in v]
         if any(b <= a for a, b in itertools.pairwise(times)):
             raise ValueError(f"expected setpoints in strictly increasing t_s, got {times}")
-        if times[-1] >= self.duration_s:
+        duration = info.data.get("duration_s")
+        if duration is not None and times and times[-1] >= duration:
             raise ValueError(
-                f"expected every setpoint change before duration_s={self.duration_s}, got t_s={times[-1]}"
+                f"expected every setpoint change before duration_s={duration}, got t_s={times[-1]}"
             )
-        return self
+        return v

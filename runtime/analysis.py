@@ -37,12 +37,17 @@ DECAY_RATIO = 0.8
 
 
 def smooth(y: FloatArray, n: int = 3) -> FloatArray:
-    """Causal n-sample moving average (the first samples average what exists)."""
-    c = np.cumsum(np.insert(np.asarray(y, dtype=float), 0, 0.0))
-    out = np.empty(len(y))
-    for i in range(len(y)):
-        lo = max(0, i + 1 - n)
-        out[i] = (c[i + 1] - c[lo]) / (i + 1 - lo)
+    """Causal n-sample moving average (the first samples average what exists).
+
+    A non-finite sample spoils only the averages whose window holds it.
+    """
+    y = np.asarray(y, dtype=float)
+    out = np.empty(y.size)
+    head = min(n - 1, y.size)
+    for i in range(head):
+        out[i] = y[: i + 1].mean()
+    if y.size >= n:
+        out[n - 1 :] = np.lib.stride_tricks.sliding_window_view(y, n).mean(axis=1)
     return out
 
 

@@ -57,7 +57,8 @@ def paper_rows(out: Path) -> list[dict[str, Any]]:
         fig = cfg.paper.figure if cfg.paper else ""
         write_study(study, out / name, f"{name} ({fig}): {cfg.description}")
         awo, dmc = study.summary["runs"]["awo"], study.summary["runs"]["dmc"]
-        notes = [n for n in (_slope_note(cfg), f"AWO {awo['final_state']}") if n]
+        state = f"AWO {awo['final_state']}" + (f": {awo['final_reason']}" if awo["final_reason"] else "")
+        notes = [n for n in (_slope_note(cfg), state) if n]
         if awo["dead_time_hint_samples"]:
             notes.append(f"model dead time short by {awo['dead_time_hint_samples']} samples")
         paper = cfg.paper

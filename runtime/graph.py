@@ -172,19 +172,21 @@ def compile_graph(spec: GraphSpec) -> CompiledGraph:
                     f"unused output {name}.{pname} (connect it, expose it, or mark it diagnostic)"
                 )
 
-    order: tuple[str, ...] = ()
-    if not problems:
-        order = _order(spec, ins, outs, problems)
+    # Cycles are looked for even when other problems exist, over the connections that check.
+    valid = [
+        c for c in spec.connections if c.src_port in outs.get(c.src, {}) and c.dst_port in ins.get(c.dst, {})
+    ]
+    order = _order(spec, valid, outs, problems)
     if problems:
         raise WiringError(problems)
     return CompiledGraph(spec, order, ins, outs, frozenset(driven))
 
 
 def _order(
-    spec: GraphSpec, ins: dict[str, dict[str, Port]], outs: dict[str, dict[str, Port]], problems: list[str]
+    spec: GraphSpec, connections: list[Connection], outs: dict[str, dict[str, Port]], problems: list[str]
 ) -> tuple[str, ...]:
     """Topological order over same-scan connections (Kahn); cycles are reported with their ports."""
-    same_scan = [c for c in spec.connections if not outs[c.src][c.src_port].next_scan]
+    same_scan = [c for c in connections if not outs[c.src][c.src_port].next_scan]
     succ: dict[str, set[str]] = {b: set() for b in spec.blocks}
     indeg: dict[str, int] = dict.fromkeys(spec.blocks, 0)
     for c in same_scan:
@@ -219,8 +221,16 @@ def _order(
 
 
 def _find_cycle(stuck: set[str], conns: list[Connection]) -> list[Connection]:
-    edges = [c for c in conns if c.src in stuck and c.dst in stuck]
-    start = min(stuck)
+    # Blocks downstream of a cycle are stuck too; peel off those with no way forward until only
+    # blocks that lead into a cycle remain, so the walk below always ends on one.
+    nodes = set(stuck)
+    while True:
+        edges = [c for c in conns if c.src in nodes and c.dst in nodes]
+        ends = nodes - {c.src for c in edges}
+        if not ends:
+            break
+        nodes -= ends
+    start = min(nodes)
     path: list[Connection] = []
     seen: dict[str, int] = {}
     node = start

@@ -67,6 +67,7 @@ class AwoParams:
     peak_threshold: float = 0.002
     prominence: float = 0.1
     second_peak_min: float = 0.15
+    second_peak_window: float = 0.5
     noise_factor: float = 4.0
 
 
@@ -178,6 +179,7 @@ def build_loop(tag: str, lp: LoopParams, qp_solver: QpSolver | None = None) -> G
             peak_threshold=awo.peak_threshold,
             prominence=awo.prominence,
             second_peak_min=awo.second_peak_min,
+            second_peak_window=awo.second_peak_window,
             noise_factor=awo.noise_factor,
         ),
         "weights": WeightUpdater(

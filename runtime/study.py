@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from blocks.weight_updater import REASONS, STATES
-from configs.schema import ScenarioConfig
+from configs.schema import ScenarioConfig, TfModel
 from runtime import analysis, report
 from runtime.sim import SimResult, run_scenario
 
@@ -47,7 +47,11 @@ def model_k_theta(cfg: ScenarioConfig, base_dir: Path) -> tuple[float, float]:
     model = cfg.loop.model
     ts = cfg.scan_period_s
     s = cfg.loop.step_response(ts, base_dir)
-    k = float(s[-1])
+    k_desc = getattr(model, "k", None)
+    if k_desc is None and isinstance(model, TfModel) and model.den[-1] != 0.0:
+        k_desc = model.num[-1] / model.den[-1]
+    # A truncated step response is settled only to 0.1 %: prefer the model's own gain.
+    k = float(k_desc) if k_desc is not None else float(s[-1])
     theta = getattr(model, "theta_s", None)
     if theta is None:
         nz = np.nonzero(np.abs(s) > 1e-3 * abs(k))[0]
