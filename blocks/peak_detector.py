@@ -19,9 +19,11 @@ settling time:
   make peaks.
 - metrics over the window: overshoot = max(sgn(Δr)(ȳ − r))/|Δr| ≥ 0 and IAE/|Δr| = Σ|r − ȳ|·Ts/|Δr|.
   ``done`` pulses at the end of the window (``complete``) or when the next change cuts it short.
-- divergence: half-cycles of the error e = r − ȳ (zero crossings with hysteresis) whose extremes
-  grow by ``diverge_ratio`` twice in a row, above ``diverge_min``·|Δr|, or |e| > ``runaway``·|Δr|,
-  pulse ``diverging`` (once per setpoint interval). Watched over the whole interval.
+- divergence: the error e = r − ȳ is split into half-cycles (zero crossings with hysteresis);
+  when two full cycles in a row fail to shrink the extreme below ``diverge_ratio`` times the one a
+  cycle earlier (same sign), above ``diverge_min``·|Δr| — a growing or undamped oscillation — or
+  when |e| > ``runaway``·|Δr|, ``diverging`` pulses (once per setpoint interval). A well-damped
+  DMC transient shrinks by far more per cycle. Watched over the whole interval.
 
 A transient that starts before the previous one completed, or during which y was unusable, is
 flagged not ``valid``: learning from it would read the tail of the previous transient as a peak.
@@ -125,6 +127,7 @@ class PeakDetectorState:
     e_sign: int = 1
     e_amp: float = 0.0
     amp_prev: float = math.nan
+    amp_prev2: float = math.nan
     grow_count: int = 0
     halves: int = 0
     diverge_sent: bool = False
@@ -147,7 +150,8 @@ class PeakDetector:
     second_peak_window : part of the window (fraction) in which a second peak may occur.
     noise_factor : thresholds are at least this many noise standard deviations.
     noise_alpha : EWMA weight of the noise estimate.
-    diverge_ratio, diverge_min, runaway : divergence rule (see the module docstring).
+    diverge_ratio, diverge_min, runaway : divergence rule (see the module docstring); a full-cycle
+        amplitude ratio at or above ``diverge_ratio`` counts as undamped.
     """
 
     INPUTS: ClassVar[tuple[Port, ...]] = (
@@ -201,7 +205,7 @@ class PeakDetector:
         second_peak_window: float = 0.5,
         noise_factor: float = 4.0,
         noise_alpha: float = 0.05,
-        diverge_ratio: float = 1.1,
+        diverge_ratio: float = 0.9,
         diverge_min: float = 0.05,
         runaway: float = 3.0,
     ) -> None:
@@ -378,6 +382,7 @@ class PeakDetector:
         st.e_sign = 1
         st.e_amp = 0.0
         st.amp_prev = math.nan
+        st.amp_prev2 = math.nan
         st.grow_count = 0
         st.halves = 0
         st.diverge_sent = False
@@ -428,9 +433,12 @@ class PeakDetector:
         band = 0.5 * self.diverge_min * dr
         if (st.e_sign > 0 and e < -band) or (st.e_sign < 0 and e > band):
             if st.halves >= 1:
-                # The first half-cycle is the initial error itself, not an oscillation.
-                if math.isfinite(st.amp_prev) and st.e_amp > self.diverge_min * dr:
-                    st.grow_count = st.grow_count + 1 if st.e_amp > self.diverge_ratio * st.amp_prev else 0
+                # The first half-cycle is the initial error itself, not an oscillation. Compare
+                # with the same-sign extreme one full cycle back.
+                if math.isfinite(st.amp_prev2) and st.e_amp > self.diverge_min * dr:
+                    undamped = st.e_amp >= self.diverge_ratio * st.amp_prev2
+                    st.grow_count = st.grow_count + 1 if undamped else 0
+                st.amp_prev2 = st.amp_prev
                 st.amp_prev = st.e_amp
             st.e_sign = -st.e_sign
             st.e_amp = abs(e)

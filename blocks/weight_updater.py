@@ -32,8 +32,12 @@ ALGORITHM.md §2–4:
   direction. If its overshoot grew by more than ``guard_overshoot`` (fraction of |Δr|) to beyond
   ``overshoot_limit``, or its IAE by more than ``guard_iae`` (relative), the weights roll back to
   those before the update (staged for the next setpoint change) and adaptation freezes
-  (ROLLED_BACK, reason ``worse``). A growing error envelope (``diverging``)
-  rolls back at once to the last validated weights (plain DMC if none).
+  (ROLLED_BACK, reason ``worse``). Until that check, no further update is made (one unvalidated
+  change at a time), and any transient — either direction — whose running overshoot exceeds the
+  baseline's by ``guard_overshoot`` and the accepted limit rolls back at once; a complete
+  transient of the other direction also fails the check if its IAE grew by twice ``guard_iae``.
+  A growing or undamped error envelope (``diverging``) rolls back at once to the last validated
+  weights (plain DMC if none).
 
 Inputs that come from the DMC (``in_auto``, ``limited``) are read as of the same scan; they only
 gate learning, never the weights of this scan.
@@ -98,7 +102,8 @@ STATES: dict[int, str] = {
     R_SUPERIMPOSED,
     R_OVERSHOOT_OK,
     R_RESET,
-) = range(10)
+    R_DEAD_TIME_SHORT,
+) = range(11)
 REASONS: dict[int, str] = {
     R_NONE: "",
     R_NOT_AUTO: "loop not in AUTO",
@@ -110,6 +115,7 @@ REASONS: dict[int, str] = {
     R_SUPERIMPOSED: "y′ and ŷ′ superimpose",
     R_OVERSHOOT_OK: "overshoot within the accepted limit",
     R_RESET: "weights reset",
+    R_DEAD_TIME_SHORT: "model dead time too short: lengthen it by dead_time_hint samples",
 }
 
 Weights = tuple[float, float, int]
@@ -282,6 +288,13 @@ class WeightUpdater:
         if inputs["done"]:
             st = self._transient_done(st, inputs)
             latched = latched or st.adapt_state == ROLLED_BACK
+        elif st.pending and st.measured:
+            # Early warning: the transient after an unvalidated update is already worse.
+            chk = st.pending[0]
+            running = float(inputs["overshoot"])
+            if running > self.overshoot_limit and running > chk.overshoot + self.guard_overshoot:
+                st = self._roll_back(st, chk.before, R_WORSE, now=True)
+                return self._outputs(st), st
 
         inhibit = R_NONE
         if not inputs["in_auto"]:
@@ -295,7 +308,9 @@ class WeightUpdater:
             a, b, n = st.staged
             st = replace(st, a=a, b=b, n=n, staged=None)
         if inputs["sp_change"] and not latched:
-            learning = bool(inputs["valid"]) and st.adapt_state != CONVERGED and inhibit == R_NONE
+            learning = (
+                bool(inputs["valid"]) and st.adapt_state != CONVERGED and inhibit == R_NONE and not st.pending
+            )
             measuring = bool(inputs["valid"]) and inhibit == R_NONE
             st = replace(
                 st,
@@ -410,20 +425,24 @@ class WeightUpdater:
             # Staged for the next setpoint change: this transient stays the guard's clean baseline.
             st = self._apply(st, now=False)
         pending = st.pending
-        if complete:
-            # Check the oldest pending update of this direction against this transient.
-            for i, chk in enumerate(pending):
-                if chk.direction != direction:
-                    continue
+        if complete and pending:
+            same = [i for i, chk in enumerate(pending) if chk.direction == direction]
+            # A rollback waits for the next setpoint change unless this transient is itself bad.
+            now = overshoot > self.overshoot_limit
+            if same:
+                # The oldest pending update of this direction, checked against this transient.
+                chk = pending[same[0]]
                 worse_os = (
                     overshoot > chk.overshoot + self.guard_overshoot and overshoot > self.overshoot_limit
                 )
                 if worse_os or iae > chk.iae * (1.0 + self.guard_iae):
-                    return self._roll_back(st, chk.before, R_WORSE, now=False)
-                pending = pending[:i] + pending[i + 1 :]
-                break
-            if st.updated_here:
-                pending = (*pending, PendingCheck(direction, overshoot, iae, st.before_here))
+                    return self._roll_back(st, chk.before, R_WORSE, now=now)
+                pending = pending[: same[0]] + pending[same[0] + 1 :]
+            elif iae > pending[0].iae * (1.0 + 2.0 * self.guard_iae):
+                # The other direction is not a like-for-like comparison: only gross harm counts.
+                return self._roll_back(st, pending[0].before, R_WORSE, now=now)
+        if complete and st.updated_here:
+            pending = (*pending, PendingCheck(direction, overshoot, iae, st.before_here))
         last_good = pending[0].before if pending else self._weights(st)
         st = replace(st, pending=pending, last_good=last_good, learning=False, measured=False, proposal=None)
         if st.adapt_state == CONVERGED:
@@ -433,7 +452,8 @@ class WeightUpdater:
         if complete and (st.a_in_effect or st.online) and overshoot <= self.overshoot_limit:
             return replace(st, adapt_state=CONVERGED, reason=R_OVERSHOOT_OK)
         if st.adapt_state in (WAITING, UPDATED):
-            return replace(st, adapt_state=IDLE)
+            reason = R_DEAD_TIME_SHORT if st.dead_time_hint > 0 else R_NONE
+            return replace(st, adapt_state=IDLE, reason=reason)
         return st
 
     # --- helpers ---------------------------------------------------------------------------

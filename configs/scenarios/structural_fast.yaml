@@ -1,0 +1,18 @@
+# Structural mismatch: a faster, higher-gain second-order plant behind an FOPDT model
+scenario: structural_fast
+description: "Structural mismatch: a faster, higher-gain second-order plant behind an FOPDT model"
+scan_period_s: 1.0
+duration_s: 2000
+seed: 7
+loop:
+  tag: TIC200
+  model: {type: fopdt, k: 1.0, tau_s: 60.0, theta_s: 10.0}
+  dmc: {p: 100, m: 10, move_suppression: 1.0}
+plant:
+  model: {type: sopdt, k: 1.5, tau_s: 15.0, tau2_s: 8.0, theta_s: 4.0}
+setpoints:
+  - {t_s: 50, sp: 1.0}
+  - {t_s: 450, sp: 0.0}
+  - {t_s: 850, sp: 1.0}
+  - {t_s: 1250, sp: 0.0}
+  - {t_s: 1650, sp: 1.0}

@@ -1,0 +1,83 @@
+"""Scenarios beyond the paper: the do-no-harm guard keeps AWO-DMC from ending worse than plain DMC."""
+
+from __future__ import annotations
+
+from functools import cache
+from pathlib import Path
+
+import pytest
+
+from configs.load import load_scenario
+from runtime.study import Study, run_study
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "configs" / "scenarios"
+NAMES = sorted(p.stem for p in SCENARIOS.glob("*.yaml"))
+
+
+@cache
+def study(name: str) -> Study:
+    return run_study(load_scenario(SCENARIOS / f"{name}.yaml"), SCENARIOS, compare=True)
+
+
+def test_there_are_own_scenarios() -> None:
+    """Structural mismatch, dead time off both ways and gain errors are all covered."""
+    assert {"structural_sopdt", "structural_fast", "dead_time_over", "dead_time_under", "gain_over"} <= set(
+        NAMES
+    )
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_awo_never_ends_worse_than_plain_dmc(name: str) -> None:
+    """The last setpoint step of AWO-DMC is no worse than plain DMC's: overshoot and IAE."""
+    runs = study(name).summary["runs"]
+    awo, dmc = runs["awo"]["steps"][-1], runs["dmc"]["steps"][-1]
+    assert runs["awo"]["stable"]
+    assert awo["overshoot_pct"] <= dmc["overshoot_pct"] + 1.0
+    assert awo["iae"] <= dmc["iae"] * 1.05 + 0.05
+
+
+def test_structural_mismatch_is_rolled_back() -> None:
+    """A second-order plant behind an FOPDT model misleads the slope ratio: the guard rolls it back."""
+    run = study("structural_sopdt").summary["runs"]["awo"]
+    assert run["final_state"] == "rolled-back"
+    assert (run["a"], run["b"], run["n"]) == (1.0, 1.0, 0)
+    assert len(run["updates"]) >= 2  # the update, then the rollback
+
+
+def test_guard_limits_the_damage_to_one_transient() -> None:
+    """After the rollback every step is plain DMC's again (the harm lasted one transient)."""
+    runs = study("structural_sopdt").summary["runs"]
+    awo, dmc = runs["awo"]["steps"], runs["dmc"]["steps"]
+    worse = [
+        i
+        for i, (x, y) in enumerate(zip(awo, dmc, strict=True))
+        if x["overshoot_pct"] > y["overshoot_pct"] + 1.0
+    ]
+    assert len(worse) <= 2
+    assert all(
+        abs(x["overshoot_pct"] - y["overshoot_pct"]) < 0.5 for x, y in zip(awo[3:], dmc[3:], strict=True)
+    )
+
+
+def test_dead_time_over_estimated_is_shifted() -> None:
+    """The plant leads by 12 s: n = 12 and the loop is stable where plain DMC is not."""
+    runs = study("dead_time_over").summary["runs"]
+    assert runs["awo"]["n"] == 12
+    assert runs["dmc"]["stable"] is False
+    assert runs["awo"]["suggested_model"]["theta_s"] == pytest.approx(8.0)
+
+
+def test_dead_time_under_estimated_is_reported_not_shifted() -> None:
+    """The plant lags by 12 s: no shift can help; the model correction (+12 s) is suggested instead."""
+    run = study("dead_time_under").summary["runs"]["awo"]
+    assert run["n"] == 0
+    assert run["dead_time_hint_samples"] == 12
+    assert run["suggested_model"]["theta_s"] == pytest.approx(20.0)
+    assert "dead time too short" in run["final_reason"]
+
+
+def test_over_estimated_gain_speeds_the_loop_up() -> None:
+    """A 2x over-estimated gain: a rises above 1 and the loop's IAE falls."""
+    runs = study("gain_over").summary["runs"]
+    assert runs["awo"]["a"] > 1.4
+    assert runs["awo"]["iae_total"] < 0.8 * runs["dmc"]["iae_total"]
