@@ -48,7 +48,8 @@ out_status status Good, GoodClamped (a limit was active), BadOutOfService (OOS),
                  UncertainLastUsableValue (AUTO without a finite setpoint: OUT held)
 mode_actual int  MODE_BLK.ACTUAL
 in_auto   bool   actual mode is AUTO
-limited   bool   the limits changed the move this scan (saturation)
+limited   bool   the limits changed the move this scan (rate or position)
+saturated bool   OUT sits on OUT_HI_LIM or OUT_LO_LIM
 yhat      real   model output F_k[0] = ŷ(k)
 bias      real   d = y(k) − ŷ(k)
 qp_used   bool   the QP was solved this scan (the fast path was infeasible)
@@ -124,6 +125,7 @@ class Dmc:
         Port("mode_actual", "int", doc="MODE_BLK.ACTUAL", diagnostic=True),
         Port("in_auto", "bool", doc="actual mode is AUTO", diagnostic=True),
         Port("limited", "bool", doc="a limit changed the move", diagnostic=True),
+        Port("saturated", "bool", doc="OUT is at a position limit", diagnostic=True),
         Port("yhat", "real", doc="model output ŷ(k)", diagnostic=True),
         Port("bias", "real", doc="y − ŷ", diagnostic=True),
         Port("qp_used", "bool", doc="QP solved this scan", diagnostic=True),
@@ -135,6 +137,7 @@ class Dmc:
         "mode_actual": ("mode_target", "pv", "pv_status", "out_path_status"),
         "in_auto": ("mode_target", "pv", "pv_status", "out_path_status"),
         "limited": _ALL_IN,
+        "saturated": _ALL_IN,
         "bias": ("pv", "pv_status"),
         "qp_used": _ALL_IN,
     }
@@ -266,6 +269,7 @@ class Dmc:
             "mode_actual": mode,
             "in_auto": mode == modes.AUTO,
             "limited": limited,
+            "saturated": (u >= hi - _EPS) or (u <= lo + _EPS),
             "yhat": yhat,
             "bias": bias,
             "qp_used": qp_used,

@@ -306,7 +306,7 @@ class PeakDetector:
                     first_peak = st.first_sent = True
                 if not st.second_sent and ty.phase >= 3 and tyhat.phase >= 3:
                     second_peak = st.second_sent = True
-            if k >= self.window_n:
+            if k + 1 >= self.window_n:
                 done, complete = True, True
                 done_metrics = (st.direction, st.overshoot, st.iae)
                 st.active = False
@@ -366,7 +366,7 @@ class PeakDetector:
         scale = abs(dr)
         st.valid = not st.active and y_ok
         st.active = True
-        st.k = 0
+        st.k = -1  # the change scan itself is sample 0
         st.direction = 1 if dr > 0 else -1
         st.dr = scale
         st.r = sp

@@ -29,10 +29,10 @@ ALGORITHM.md §2–4:
   transient is abandoned (state FROZEN, reason given) and learning resumes at the next setpoint
   change. The operator's freeze latches until re-armed; reset restores a = b = 1, n = 0.
 - **do no harm**: every update is checked against the next complete transient in the same
-  direction. If its overshoot grew by more than ``guard_overshoot`` (fraction of |Δr|) to beyond
-  ``overshoot_limit``, or its IAE by more than ``guard_iae`` (relative), the weights roll back to
-  those before the update (staged for the next setpoint change) and adaptation freezes
-  (ROLLED_BACK, reason ``worse``). Until that check, no further update is made (one unvalidated
+  direction (:meth:`WeightUpdater.worse`: overshoot acceptance first, then IAE). If it is worse,
+  the weights roll back to those before the update (at the next setpoint change, or at once if the
+  transient is itself beyond the overshoot limit) and adaptation freezes (ROLLED_BACK, reason
+  ``worse``). Until that check, no further update is made (one unvalidated
   change at a time), and any transient — either direction — whose running overshoot exceeds the
   baseline's by ``guard_overshoot`` and the accepted limit rolls back at once; a complete
   transient of the other direction also fails the check if its IAE grew by twice ``guard_iae``.
@@ -51,7 +51,7 @@ input        kind   meaning
                     y2, yhat2, done, complete, direction, overshoot, iae, diverging
 pv_status    status quality of the PV
 in_auto      bool   loop actual mode is AUTO
-limited      bool   the output is at a limit
+limited      bool   the output is at a position limit (saturated)
 adapt_enable bool   ADAPT_ENABLE (False: weights held, nothing learned)
 freeze       bool   FreezeAdaptation (pulse)
 reset        bool   ResetWeights (pulse)
@@ -326,7 +326,7 @@ class WeightUpdater:
                 adapt_state=WAITING if learning else st.adapt_state,
                 reason=R_NONE if learning else st.reason,
             )
-        if inhibit != R_NONE and (st.learning or st.measured) and not latched:
+        if inhibit != R_NONE and (st.learning or st.measured or inputs["sp_change"]) and not latched:
             st = replace(st, learning=False, measured=False, adapt_state=FROZEN, reason=inhibit)
         elif (
             inhibit == R_NONE and st.adapt_state == FROZEN and st.reason in (R_NOT_AUTO, R_LIMITED, R_PV_BAD)
@@ -432,13 +432,10 @@ class WeightUpdater:
             if same:
                 # The oldest pending update of this direction, checked against this transient.
                 chk = pending[same[0]]
-                worse_os = (
-                    overshoot > chk.overshoot + self.guard_overshoot and overshoot > self.overshoot_limit
-                )
-                if worse_os or iae > chk.iae * (1.0 + self.guard_iae):
+                if self.worse(chk.overshoot, chk.iae, overshoot, iae, self.guard_iae):
                     return self._roll_back(st, chk.before, R_WORSE, now=now)
                 pending = pending[: same[0]] + pending[same[0] + 1 :]
-            elif iae > pending[0].iae * (1.0 + 2.0 * self.guard_iae):
+            elif self.worse(pending[0].overshoot, pending[0].iae, overshoot, iae, 2.0 * self.guard_iae):
                 # The other direction is not a like-for-like comparison: only gross harm counts.
                 return self._roll_back(st, pending[0].before, R_WORSE, now=now)
         if complete and st.updated_here:
@@ -474,6 +471,23 @@ class WeightUpdater:
             pending=(),
             last_good=to,
         )
+
+    def worse(
+        self, os_before: float, iae_before: float, os_after: float, iae_after: float, iae_tol: float
+    ) -> bool:
+        """Is the transient after an update worse than the one before? Overshoot acceptance first.
+
+        Worse when the overshoot grew by ``guard_overshoot`` to beyond ``overshoot_limit``; or, when
+        the transient before was within the limit, when the IAE grew by more than ``iae_tol``. A
+        transient brought from outside the accepted overshoot to inside it is better — the
+        operator's limit asks for that trade — unless its IAE more than doubled.
+        """
+        limit = self.overshoot_limit
+        if os_after > limit and os_after > os_before + self.guard_overshoot:
+            return True
+        if os_before > limit and os_after <= limit:
+            return iae_after > 2.0 * iae_before
+        return iae_after > iae_before * (1.0 + iae_tol)
 
     def _limit_ratio(self, ratio: float) -> float:
         return self._clamp(ratio, 1.0 - self.max_step, 1.0 + self.max_step)

@@ -212,7 +212,7 @@ def build_loop(tag: str, lp: LoopParams, qp_solver: QpSolver | None = None) -> G
         "dmc.in_auto -> awo.in_auto",
         "dmc.in_auto -> weights.in_auto",
         "dmc.in_auto -> shift.enable",
-        "dmc.limited -> weights.limited",
+        "dmc.saturated -> weights.limited",
         "dmc.yhat -> peaks.yhat",
         "peaks.sp_change -> awo.sp_change",
         "weights.a -> awo.a",

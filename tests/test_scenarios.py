@@ -26,14 +26,24 @@ def test_there_are_own_scenarios() -> None:
     )
 
 
+LIMIT_PCT = 5.0  # the accepted overshoot (AwoConfig.overshoot_limit)
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_awo_never_ends_worse_than_plain_dmc(name: str) -> None:
-    """The last setpoint step of AWO-DMC is no worse than plain DMC's: overshoot and IAE."""
+    """The last step of AWO-DMC is no worse than plain DMC's, judged as the guard judges.
+
+    Overshoot acceptance first: a loop brought inside the accepted overshoot from outside it is
+    better unless its IAE more than doubled; otherwise neither overshoot nor IAE may grow.
+    """
     runs = study(name).summary["runs"]
     awo, dmc = runs["awo"]["steps"][-1], runs["dmc"]["steps"][-1]
     assert runs["awo"]["stable"]
-    assert awo["overshoot_pct"] <= dmc["overshoot_pct"] + 1.0
-    assert awo["iae"] <= dmc["iae"] * 1.05 + 0.05
+    assert awo["overshoot_pct"] <= max(dmc["overshoot_pct"] + 1.0, LIMIT_PCT)
+    if dmc["overshoot_pct"] > LIMIT_PCT >= awo["overshoot_pct"]:
+        assert awo["iae"] <= 2.0 * dmc["iae"]
+    else:
+        assert awo["iae"] <= dmc["iae"] * 1.05 + 0.05
 
 
 def test_structural_mismatch_is_rolled_back() -> None:
@@ -81,3 +91,12 @@ def test_over_estimated_gain_speeds_the_loop_up() -> None:
     runs = study("gain_over").summary["runs"]
     assert runs["awo"]["a"] > 1.4
     assert runs["awo"]["iae_total"] < 0.8 * runs["dmc"]["iae_total"]
+
+
+def test_rate_limited_loop_still_adapts() -> None:
+    """Rate limits shape every first move; only position saturation freezes adaptation, so a changes
+    and the 21 % overshoot of plain DMC goes (at some IAE: the faster plant biases the slope ratio)."""
+    runs = study("rate_limited").summary["runs"]
+    assert runs["awo"]["a"] < 0.95
+    assert runs["dmc"]["steps"][-1]["overshoot_pct"] > 15.0
+    assert runs["awo"]["steps"][-1]["overshoot_pct"] < 1.0
