@@ -133,15 +133,14 @@ class Executor:
             lines.append(f"    step{i} = ex._blocks[{i}].step")
             lines.append(f"    in{i} = ex.inputs[{name!r}]")
         lines.append("    def scan(reads):")
+        def target(ref: str | None) -> str:
+            if ref is None:
+                return "_"
+            b, p = parse_ref(ref)
+            return f"in{idx[b]}[{p!r}]"
+
         for channel, io in spec.io_inputs.items():
-            vb, vp = parse_ref(io.value)
-            if io.status is None:
-                lines.append(f"        in{idx[vb]}[{vp!r}] = reads.get({channel!r}, _missing)[0]")
-            else:
-                sb, sp = parse_ref(io.status)
-                lines.append(
-                    f"        in{idx[vb]}[{vp!r}], in{idx[sb]}[{sp!r}] = reads.get({channel!r}, _missing)"
-                )
+            lines.append(f"        {target(io.value)}, {target(io.status)} = reads.get({channel!r}, _missing)")
         delayed: list[str] = []
         for i, name in enumerate(self.order):
             lines.append(f"        o, states[{i}] = step{i}(states[{i}], in{i})")

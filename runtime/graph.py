@@ -58,9 +58,13 @@ class Connection:
 
 @dataclass(frozen=True, slots=True)
 class IoInput:
-    """A plant read channel: its value sets ``value`` and its status sets ``status`` (block.port)."""
+    """A plant read channel: its value sets ``value`` and its status sets ``status`` (block.port).
 
-    value: str
+    Either may be None: a status-only channel carries, for example, the result of the last write
+    of an output (the output path's health).
+    """
+
+    value: str | None
     status: str | None = None
 
 

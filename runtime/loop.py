@@ -154,8 +154,15 @@ def default_window_s(step_response: FloatArray, ts_s: float) -> float:
     return n * ts_s
 
 
-def build_loop(tag: str, lp: LoopParams, qp_solver: QpSolver | None = None) -> GraphSpec:
-    """The blocks, connections, parameters and I/O of one AWO-DMC loop, names prefixed ``tag_``."""
+def build_loop(
+    tag: str, lp: LoopParams, qp_solver: QpSolver | None = None, *, output_path: bool = False
+) -> GraphSpec:
+    """The blocks, connections, parameters and I/O of one AWO-DMC loop, names prefixed ``tag_``.
+
+    I/O channels: ``<tag>.pv`` (read: value and status), ``<tag>.mv`` (write) and, with
+    ``output_path``, ``<tag>.mv_path`` (read: status only — the result of the last MV write, which
+    the live engine supplies; simulated time has no failing writes).
+    """
     awo = lp.awo
     window_s = awo.window_s if awo.window_s is not None else default_window_s(lp.step_response, lp.ts_s)
     blocks: dict[str, Block[Any]] = {
@@ -267,6 +274,10 @@ def build_loop(tag: str, lp: LoopParams, qp_solver: QpSolver | None = None) -> G
     def q(ref: str) -> str:
         return f"{tag}_{ref}"
 
+    io_inputs = {f"{tag}.pv": IoInput(q("ai.raw"), q("ai.raw_status"))}
+    if output_path:
+        # The status of the last MV write: Bad puts the DMC in IMAN (output path broken).
+        io_inputs[f"{tag}.mv_path"] = IoInput(None, q("dmc.out_path_status"))
     conns = []
     for w in wiring:
         c = Connection.parse(w)
@@ -275,7 +286,7 @@ def build_loop(tag: str, lp: LoopParams, qp_solver: QpSolver | None = None) -> G
         blocks={f"{tag}_{n}": b for n, b in blocks.items()},
         connections=conns,
         params={q(k): v for k, v in params.items()},
-        io_inputs={f"{tag}.pv": IoInput(q("ai.raw"), q("ai.raw_status"))},
+        io_inputs=io_inputs,
         io_outputs={f"{tag}.mv": q("ao.out")},
         exposed=set(),
     )
