@@ -8,6 +8,7 @@ from typing import Any, TypeVar
 import yaml
 from pydantic import BaseModel, ValidationError
 
+from configs.live import ControllerConfig, PlantServerConfig
 from configs.schema import ScenarioConfig
 from runtime.errors import ConfigError
 
@@ -98,3 +99,38 @@ def load_scenario(path: str | Path) -> ScenarioConfig:
         "scan_period_s": ts if isinstance(ts, int | float) and ts > 0 else 1.0,
     }
     return validate(ScenarioConfig, data, p, context)
+
+
+def load_controller(path: str | Path, overrides: dict[str, Any] | None = None) -> ControllerConfig:
+    """A controller file (``softdcs run``); ``overrides`` are dotted paths set before validation."""
+    p = Path(path)
+    data = read_yaml(p)
+    for dotted, value in (overrides or {}).items():
+        _set_dotted(data, dotted, value)
+    ts = data.get("scan_period_s", 1.0)
+    context = {
+        "base_dir": p.resolve().parent,
+        "scan_period_s": ts if isinstance(ts, int | float) and ts > 0 else 1.0,
+    }
+    return validate(ControllerConfig, data, p, context)
+
+
+def load_plant_server(path: str | Path, overrides: dict[str, Any] | None = None) -> PlantServerConfig:
+    """A plant simulator file (``softdcs plant``)."""
+    p = Path(path)
+    data = read_yaml(p)
+    for dotted, value in (overrides or {}).items():
+        _set_dotted(data, dotted, value)
+    return validate(PlantServerConfig, data, p, {"base_dir": p.resolve().parent})
+
+
+def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
+    keys = dotted.split(".")
+    node = data
+    for k in keys[:-1]:
+        nxt = node.get(k)
+        if not isinstance(nxt, dict):
+            nxt = {}
+            node[k] = nxt
+        node = nxt
+    node[keys[-1]] = value

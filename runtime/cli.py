@@ -2,6 +2,8 @@
 
 - ``softdcs sim CONFIG [--compare] [--out DIR] [--seed N]``: a scenario in simulated time.
 - ``softdcs paper [--out DIR]``: the paper's five scenarios, with plain DMC beside, one table.
+- ``softdcs run CONFIG``: a controller node (scan engine + OPC UA gateway), see :mod:`runtime.run`.
+- ``softdcs plant CONFIG``: the plant simulator, its own OPC UA server (:mod:`plant_sim.server`).
 - ``softdcs demo``: what ``make demo`` runs.
 
 A bad configuration prints one message per problem (file, field, expected, got) and exits 2,
@@ -21,6 +23,7 @@ from configs import PAPER_DIR, PAPER_SCENARIOS
 from configs.load import load_scenario
 from configs.schema import FopdtModel, ScenarioConfig
 from runtime import report
+from runtime import run as run_cli
 from runtime.errors import ConfigError
 from runtime.study import run_study, short_table, write_study
 
@@ -106,6 +109,10 @@ def build_parser() -> argparse.ArgumentParser:
     paper = sub.add_parser("paper", help="reproduce the paper's five scenarios")
     paper.add_argument("--out", default="out/paper", help="output directory (default out/paper)")
     paper.set_defaults(func=cmd_paper)
+    run = sub.add_parser("run", help="run a controller node (scan engine + OPC UA gateway)")
+    run_cli.add_arguments(run)
+    run.set_defaults(func=run_cli.cmd_run)
+    sub.add_parser("plant", help="run the plant simulator (softdcs plant CONFIG [--endpoint URL] ...)")
     demo = sub.add_parser("demo", help="the demo `make demo` runs")
     demo.add_argument("--out", default="out/paper", help="output directory")
     demo.set_defaults(func=cmd_paper)
@@ -113,6 +120,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "plant":
+        from plant_sim.server import main as plant_main
+
+        return plant_main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         code: int = args.func(args)

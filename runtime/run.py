@@ -1,0 +1,81 @@
+"""``softdcs run CONFIG``: one controller node — the scan engine, which also runs the gateway.
+
+Everything is composed in :func:`runtime.engine.serve` under one ``AsyncExitStack``; SIGINT and
+SIGTERM set the stop event, and the stack closes the gateway, the gateway link and the plant
+link in reverse order.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import structlog
+
+from configs.load import load_controller
+from runtime import logs
+from runtime.engine import serve
+from runtime.errors import ConfigError
+
+EXIT_CONFIG = 2
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``softdcs run`` (overrides of the config, for tests and deployment)."""
+    p.add_argument("config", help="controller YAML file")
+    p.add_argument("--plant-endpoint", help="override plant.endpoint")
+    p.add_argument("--gateway-endpoint", help="override gateway.endpoint")
+    p.add_argument("--engine-port", type=int, help="override gateway.engine_port (0 = any free port)")
+    p.add_argument("--time-scale", type=float, help="override time_scale")
+    p.add_argument("--no-gateway", action="store_true", help="run the engine without the OPC UA gateway")
+    p.add_argument("--json-logs", action="store_true", help="JSON log lines even on a terminal")
+
+
+def overrides(args: argparse.Namespace) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if args.plant_endpoint:
+        out["plant.endpoint"] = args.plant_endpoint
+    if args.gateway_endpoint:
+        out["gateway.endpoint"] = args.gateway_endpoint
+    if args.engine_port is not None:
+        out["gateway.engine_port"] = args.engine_port
+    if args.time_scale is not None:
+        out["time_scale"] = args.time_scale
+    if args.no_gateway:
+        out["gateway.enable"] = False
+    return out
+
+
+async def _main(cfg: Any, base_dir: Path) -> None:
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    await serve(cfg, base_dir, stop)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    logs.configure(json_lines=True if args.json_logs else None)
+    try:
+        cfg = load_controller(args.config, overrides(args))
+    except ConfigError as exc:
+        print(f"softdcs: configuration error\n{exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    asyncio.run(_main(cfg, Path(args.config).resolve().parent))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="softdcs run")
+    add_arguments(parser)
+    return cmd_run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    structlog.get_logger()
+    sys.exit(main())
