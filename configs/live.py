@@ -58,7 +58,8 @@ class PlantLink(Strict):
 
     endpoint: str = Field(pattern=r"^opc\.tcp://")
     namespace_uri: str = PLANT_NAMESPACE
-    timeout_s: PositiveS = 0.5
+    timeout_s: PositiveS | None = Field(None, description="per request; default half the wall-clock scan period")
+    failures_before_down: int = Field(3, ge=1, description="consecutive timeouts that count as a lost link")
     reconnect_min_s: PositiveS = 0.2
     reconnect_max_s: PositiveS = 5.0
     lockstep_node: str | None = Field(None, description="NodeId of the plant's step counter (lockstep mode)")
@@ -98,7 +99,7 @@ class ControllerConfig(Strict):
     @model_validator(mode="after")
     def _timeout(self) -> ControllerConfig:
         wall = self.scan_period_s / self.time_scale
-        if not self.plant.timeout_s < wall:
+        if self.plant.timeout_s is not None and not self.plant.timeout_s < wall:
             raise ValueError(
                 f"expected plant.timeout_s below the wall-clock scan period {wall:g} s,"
                 f" got {self.plant.timeout_s}"
@@ -109,6 +110,11 @@ class ControllerConfig(Strict):
     def wall_period_s(self) -> float:
         """The scan period on the wall clock."""
         return self.scan_period_s / self.time_scale
+
+    @property
+    def plant_timeout_s(self) -> float:
+        """The plant I/O timeout per request: configured, or half the wall-clock period."""
+        return self.plant.timeout_s if self.plant.timeout_s is not None else 0.5 * self.wall_period_s
 
 
 class PlantUnit(Strict):

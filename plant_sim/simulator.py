@@ -16,6 +16,10 @@ Signal path for the interval :math:`[kT_s, (k+1)T_s)`::
   non-finite write, holds the previous input and counts the rejection.
 - :meth:`PlantSimulator.snapshot` / :meth:`PlantSimulator.restore` cover all state including the random
   generators, so a run split in two equals one run bitwise.
+- On the fly, as an operator of a test rig would: :meth:`PlantSimulator.add_output_step` adds an output
+  step and :meth:`PlantSimulator.set_noise_std` changes a noise's standard deviation, both from the next
+  sample on (the current sample's measurement and deviates exist already). Changing a std scales the
+  same unit deviates, so the other noise and the stream itself are unaffected.
 
 A scan of a controller under test is ``y = sim.measure(); sim.apply(controller(y)); sim.advance()``.
 """
@@ -149,15 +153,21 @@ class PiecewiseLinear:
 
 @dataclass(frozen=True, slots=True)
 class NoiseState:
-    """State of one noise stream: generator state, the current block of deviates and the read index."""
+    """State of one noise stream: generator state, the current block of unit deviates, the read index and
+    the standard deviation they are scaled by."""
 
     bit_generator: dict[str, Any]
     block: tuple[float, ...]
     index: int
+    std: float
 
 
 class _NoiseStream:
-    """Scaled normal deviates ``std * N(0, 1)``, drawn from ``rng`` in blocks, one per :meth:`draw`."""
+    """Scaled normal deviates ``std * N(0, 1)``, drawn from ``rng`` in blocks, one per :meth:`draw`.
+
+    The block holds unit deviates and :meth:`draw` scales each one, so ``std`` can change between draws;
+    a float product is the same IEEE operation in numpy and in Python, so this equals scaling the block.
+    """
 
     __slots__ = ("_block", "_index", "_rng", "_std")
 
@@ -167,21 +177,32 @@ class _NoiseStream:
         self._block: tuple[float, ...] = ()
         self._index = 0
 
+    @property
+    def std(self) -> float:
+        return self._std
+
+    @std.setter
+    def std(self, value: float) -> None:
+        self._std = value
+
     def draw(self) -> float:
         i = self._index
         if i == len(self._block):
-            self._block = tuple((self._std * self._rng.standard_normal(_NOISE_BLOCK)).tolist())
+            self._block = tuple(self._rng.standard_normal(_NOISE_BLOCK).tolist())
             i = 0
         self._index = i + 1
-        return self._block[i]
+        return self._std * self._block[i]
 
     def snapshot(self) -> NoiseState:
-        return NoiseState(copy.deepcopy(dict(self._rng.bit_generator.state)), self._block, self._index)
+        return NoiseState(
+            copy.deepcopy(dict(self._rng.bit_generator.state)), self._block, self._index, self._std
+        )
 
     def restore(self, state: NoiseState) -> None:
         self._rng.bit_generator.state = copy.deepcopy(state.bit_generator)
         self._block = state.block
         self._index = state.index
+        self._std = state.std
 
 
 @dataclass(frozen=True, slots=True)
@@ -196,6 +217,8 @@ class SimulatorSnapshot:
     plant : state of the discrete plant.
     measurement_noise, actuator_noise : stream states, ``None`` for a disabled noise.
     measurement_noise_now, actuator_noise_now : the deviates drawn for sample ``k``.
+    output_steps : sum of the steps added by :meth:`PlantSimulator.add_output_step` that act at ``k``.
+    output_steps_pending : sum of those that start at ``k + 1``.
     """
 
     k: int
@@ -206,6 +229,8 @@ class SimulatorSnapshot:
     actuator_noise: NoiseState | None
     measurement_noise_now: float
     actuator_noise_now: float
+    output_steps: float = 0.0
+    output_steps_pending: float = 0.0
 
 
 def _require_std(name: str, value: float) -> None:
@@ -248,6 +273,10 @@ class PlantSimulator:
         "_nonlinearity",
         "_plant",
         "_rejected",
+        "_rng_act",
+        "_rng_meas",
+        "_steps",
+        "_steps_pending",
         "_u",
         "_u_eff",
         "_w_now",
@@ -275,8 +304,13 @@ class PlantSimulator:
         self._nonlinearity = input_nonlinearity
         rng_meas, rng_act = np.random.default_rng(seed).spawn(2)
         # A disabled noise draws nothing: its stream would only cost time, and it is independent anyway.
+        # The generators are kept so that set_noise_std can switch a noise on later.
+        self._rng_meas = rng_meas
+        self._rng_act = rng_act
         self._meas = _NoiseStream(rng_meas, measurement_noise_std) if measurement_noise_std > 0.0 else None
         self._act = _NoiseStream(rng_act, actuator_noise_std) if actuator_noise_std > 0.0 else None
+        self._steps = 0.0
+        self._steps_pending = 0.0
         self._u = float(u0)
         self._rejected = 0
         self._k = 0
@@ -324,6 +358,57 @@ class PlantSimulator:
         """How many non-finite writes :meth:`apply` has ignored."""
         return self._rejected
 
+    @property
+    def measurement_noise_std(self) -> float:
+        """Standard deviation of the measurement noise from the next sample on."""
+        return 0.0 if self._meas is None else self._meas.std
+
+    @property
+    def actuator_noise_std(self) -> float:
+        """Standard deviation of the actuator noise from the next sample on."""
+        return 0.0 if self._act is None else self._act.std
+
+    # -- on the fly ----------------------------------------------------------------------------------
+
+    def add_output_step(self, magnitude: float) -> None:
+        """Add an output step of ``magnitude`` from the next sample on, on top of the configured disturbances.
+
+        Steps accumulate: two steps of 0.1 are one of 0.2.
+
+        Raises
+        ------
+        ValueError
+            If ``magnitude`` is not finite.
+        """
+        if not math.isfinite(magnitude):
+            raise ValueError(f"magnitude must be finite, got {magnitude!r}")
+        self._steps_pending += magnitude
+
+    def set_noise_std(self, *, measurement: float | None = None, actuator: float | None = None) -> None:
+        """Change the standard deviation of a noise from the next sample on; ``None`` leaves it as it is.
+
+        A noise that was on keeps its stream (scaled by the new std, 0 included), so switching it back
+        on resumes the same sequence. A noise that was off at construction starts its own stream at its
+        first deviate. A :meth:`snapshot` then fits only a simulator with the same noises switched on.
+
+        Raises
+        ------
+        ValueError
+            If a value is negative or not finite.
+        """
+        if measurement is not None:
+            _require_std("measurement", measurement)
+            if self._meas is not None:
+                self._meas.std = measurement
+            elif measurement > 0.0:
+                self._meas = _NoiseStream(self._rng_meas, measurement)
+        if actuator is not None:
+            _require_std("actuator", actuator)
+            if self._act is not None:
+                self._act.std = actuator
+            elif actuator > 0.0:
+                self._act = _NoiseStream(self._rng_act, actuator)
+
     # -- per sample ---------------------------------------------------------------------------------
 
     def measure(self) -> float:
@@ -353,6 +438,9 @@ class PlantSimulator:
         """Integrate one sample interval with the held input and move to sample :math:`k + 1`."""
         self._plant.advance(self._u_eff)
         self._k += 1
+        if self._steps_pending:
+            self._steps += self._steps_pending
+            self._steps_pending = 0.0
         self._begin_sample()
 
     # -- state -------------------------------------------------------------------------------------
@@ -368,6 +456,8 @@ class PlantSimulator:
             actuator_noise=None if self._act is None else self._act.snapshot(),
             measurement_noise_now=self._n_now,
             actuator_noise_now=self._w_now,
+            output_steps=self._steps,
+            output_steps_pending=self._steps_pending,
         )
 
     def restore(self, snap: SimulatorSnapshot) -> None:
@@ -397,6 +487,8 @@ class PlantSimulator:
         self._rejected = snap.rejected_input_count
         self._n_now = snap.measurement_noise_now
         self._w_now = snap.actuator_noise_now
+        self._steps = snap.output_steps
+        self._steps_pending = snap.output_steps_pending
         self._u_eff = self._shape(self._u + self._w_now)
         self._dist_now = self._disturbance_at(self._k)
 
@@ -408,9 +500,9 @@ class PlantSimulator:
 
     def _disturbance_at(self, k: int) -> float:
         if not self._disturbances:
-            return 0.0
+            return self._steps
         time_s = k * self._plant.ts_s
-        total = 0.0
+        total = self._steps
         for d in self._disturbances:
             total += d.value_at(time_s)
         return total

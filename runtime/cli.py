@@ -113,9 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
     run_cli.add_arguments(run)
     run.set_defaults(func=run_cli.cmd_run)
     sub.add_parser("plant", help="run the plant simulator (softdcs plant CONFIG [--endpoint URL] ...)")
-    demo = sub.add_parser("demo", help="the demo `make demo` runs")
-    demo.add_argument("--out", default="out/paper", help="output directory")
-    demo.set_defaults(func=cmd_paper)
+    sub.add_parser("health", help="exit 0 if an OPC UA endpoint answers (softdcs health URL ...)")
+    sub.add_parser("demo", help="the live demo `make demo` runs: plant + controller on loopback, an operator")
     return parser
 
 
@@ -125,6 +124,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         from plant_sim.server import main as plant_main
 
         return plant_main(argv[1:])
+    if argv and argv[0] == "demo":
+        from runtime.demo import main as demo_main
+
+        return demo_main(argv[1:])
+    if argv and argv[0] == "health":
+        from runtime.health import main as health_main
+
+        return health_main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         code: int = args.func(args)

@@ -102,9 +102,11 @@ class OpcUaPlantIO:
     background task reconnects with exponential backoff.
     """
 
-    def __init__(self, link: PlantLink, loops: list[LiveLoop]) -> None:
+    def __init__(self, link: PlantLink, loops: list[LiveLoop], timeout_s: float) -> None:
         self.cfg = link
         self.loops = loops
+        self.timeout_s = timeout_s
+        self._failures = 0
         self.link_up = False
         self.last_error = ""
         self.reconnects = 0
@@ -141,7 +143,7 @@ class OpcUaPlantIO:
             return {}
         try:
             dvs = await asyncio.wait_for(
-                self._client.uaclient.read_attributes(self._mv_ids, ua.AttributeIds.Value), self.cfg.timeout_s
+                self._client.uaclient.read_attributes(self._mv_ids, ua.AttributeIds.Value), self.timeout_s
             )
         except (TimeoutError, OSError, ua.UaError) as exc:
             self._fail(exc)
@@ -158,11 +160,12 @@ class OpcUaPlantIO:
             return {}
         try:
             dvs = await asyncio.wait_for(
-                self._client.uaclient.read_attributes(self._pv_ids, ua.AttributeIds.Value), self.cfg.timeout_s
+                self._client.uaclient.read_attributes(self._pv_ids, ua.AttributeIds.Value), self.timeout_s
             )
         except (TimeoutError, OSError, ua.UaError, ConnectionError) as exc:
             self._fail(exc)
             return {}
+        self._failures = 0
         reads: dict[str, tuple[float, int]] = {}
         for loop, dv in zip(self.loops, dvs, strict=True):
             v = dv.Value.Value if dv.Value is not None else None
@@ -188,17 +191,23 @@ class OpcUaPlantIO:
                 _write_value(self._step_id, ua.Variant(self._step, ua.VariantType.UInt32))
             )
         try:
-            results = await asyncio.wait_for(self._client.uaclient.write(params), self.cfg.timeout_s)
+            results = await asyncio.wait_for(self._client.uaclient.write(params), self.timeout_s)
         except (TimeoutError, OSError, ua.UaError, ConnectionError) as exc:
             self._fail(exc)
             return dict.fromkeys(channels, status.BAD_NO_COMMUNICATION)
         return {ch: int(r.value) for ch, r in zip(channels, results, strict=False)}
 
     def _fail(self, exc: BaseException) -> None:
+        # One slow answer makes this scan's data Bad; only repeated ones (or a broken connection)
+        # count as a lost link, which closes the client and reconnects.
+        self._failures += 1
+        self.last_error = _describe(exc)
+        if isinstance(exc, TimeoutError) and self._failures < self.cfg.failures_before_down:
+            log.warning("plant_io_timeout", consecutive=self._failures)
+            return
         if self.link_up:
             log.warning("plant_link_lost", endpoint=self.cfg.endpoint, error=_describe(exc))
         self.link_up = False
-        self.last_error = _describe(exc)
         self._connected.clear()
         self._lost.set()
 
@@ -212,8 +221,8 @@ class OpcUaPlantIO:
                 await asyncio.wait_for(client.disconnect(), 1.0)
 
     async def _connect(self) -> None:
-        client = Client(self.cfg.endpoint, timeout=max(self.cfg.timeout_s * 4, 1.0))
-        await asyncio.wait_for(client.connect(), max(2.0, self.cfg.timeout_s * 4))
+        client = Client(self.cfg.endpoint, timeout=max(self.timeout_s * 4, 1.0))
+        await asyncio.wait_for(client.connect(), max(2.0, self.timeout_s * 4))
         try:
             ns = await client.get_namespace_index(self.cfg.namespace_uri)
             self._pv_ids = [ua.NodeId.from_string(f"ns={ns};{lp.io.pv_node}") for lp in self.loops]
@@ -246,6 +255,7 @@ class OpcUaPlantIO:
                     backoff = min(backoff * 2.0, self.cfg.reconnect_max_s)
                     continue
                 self.link_up = True
+                self._failures = 0
                 self.last_error = ""
                 backoff = self.cfg.reconnect_min_s
                 if not first or self.reconnects:
@@ -662,9 +672,9 @@ async def serve(cfg: ControllerConfig, base_dir: Path, stop: asyncio.Event) -> N
         pid=os.getpid(),
     )
     async with AsyncExitStack() as stack:
-        io = await stack.enter_async_context(OpcUaPlantIO(cfg.plant, cfg.loops))
+        io = await stack.enter_async_context(OpcUaPlantIO(cfg.plant, cfg.loops, cfg.plant_timeout_s))
         mv0: dict[str, float] = {}
-        if await io.wait_connected(min(1.0, 10 * cfg.plant.timeout_s)):
+        if await io.wait_connected(1.0):
             mv0 = await io.read_mv()
         ex = build_executor(cfg, base_dir, mv0)
         engine_ref: list[ScanEngine] = []

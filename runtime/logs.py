@@ -1,5 +1,7 @@
 """structlog for the entry points: JSON lines when stdout is not a terminal, console on a terminal.
 
+``SOFTDCS_LOG_FORMAT=json`` or ``console`` forces one or the other (containers set ``json``).
+
 Only entry points call :func:`configure`; everything else takes a logger from
 ``structlog.get_logger()`` and logs canonical events, one line per unit of work: ``startup``
 (with the config digest), ``overrun``, ``mode_change``, ``operator_write``, ``weight_update``,
@@ -11,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import sys
 from typing import Any
 
@@ -20,7 +23,8 @@ import structlog
 def configure(json_lines: bool | None = None, level: int = logging.INFO) -> None:
     """Configure structlog once, at the entry point. ``json_lines=None`` decides by ``isatty``."""
     if json_lines is None:
-        json_lines = not sys.stdout.isatty()
+        fmt = os.environ.get("SOFTDCS_LOG_FORMAT", "")
+        json_lines = fmt == "json" or (fmt != "console" and not sys.stdout.isatty())
     renderer: Any = structlog.processors.JSONRenderer() if json_lines else structlog.dev.ConsoleRenderer()
     structlog.configure(
         processors=[

@@ -15,7 +15,7 @@ loops:
     io: {pv_node: "s=FIC101.PV", mv_node: "s=FIC101.MV", mv_range: [-20.0, 20.0]}
 plant:
   endpoint: opc.tcp://127.0.0.1:4841/plant/
-  timeout_s: 0.3
+  # timeout_s: default half the wall-clock scan period
 gateway:
   endpoint: opc.tcp://127.0.0.1:4840/softdcs/
   engine_port: 4850

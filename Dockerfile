@@ -1,0 +1,13 @@
+# softdcs: one image for both services (plant simulator and controller).
+FROM python:3.11-slim
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1
+WORKDIR /app
+COPY pyproject.toml README.md ./
+COPY blocks blocks
+COPY runtime runtime
+COPY plant_sim plant_sim
+COPY configs configs
+RUN pip install --no-cache-dir . && useradd --system --uid 10001 softdcs
+USER softdcs
+# Logs are JSON lines on stdout (no TTY in a container).
+ENTRYPOINT ["softdcs"]

@@ -1,0 +1,53 @@
+# Two services on one network: the plant simulator (the field device, its own OPC UA server) and the
+# controller (scan engine + OPC UA gateway). Configs are mounted from ./configs; the controller
+# reaches the plant by its service name. tests/test_compose.py runs these exact commands and
+# environments as local processes on loopback (Docker is not needed to test them).
+services:
+  plant:
+    build: .
+    image: softdcs:latest
+    command: ["plant", "configs/live/plant_sim_a.yaml", "--endpoint", "opc.tcp://0.0.0.0:4841/plant/"]
+    environment:
+      SOFTDCS_LOG_FORMAT: json
+    volumes:
+      - ./configs:/app/configs:ro
+    ports:
+      - "4841:4841"
+    healthcheck:
+      test: ["CMD", "softdcs", "health", "opc.tcp://127.0.0.1:4841/plant/"]
+      interval: 10s
+      timeout: 5s
+      retries: 3
+      start_period: 10s
+    restart: unless-stopped
+
+  controller:
+    build: .
+    image: softdcs:latest
+    command:
+      - run
+      - configs/live/controller_sim_a.yaml
+      - --plant-endpoint
+      - opc.tcp://plant:4841/plant/
+      - --gateway-endpoint
+      - opc.tcp://0.0.0.0:4840/softdcs/
+      - --engine-port
+      - "4850"
+      - --json-logs
+    environment:
+      SOFTDCS_LOG_FORMAT: json
+    volumes:
+      - ./configs:/app/configs:ro
+    ports:
+      - "4840:4840"
+    depends_on:
+      plant:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "softdcs", "health", "opc.tcp://127.0.0.1:4840/softdcs/",
+             "--namespace", "urn:softdcs:controller", "--node", "s=CTRL1.Diagnostics.SCAN_COUNT"]
+      interval: 10s
+      timeout: 5s
+      retries: 3
+      start_period: 15s
+    restart: unless-stopped
