@@ -133,6 +133,7 @@ class Executor:
             lines.append(f"    step{i} = ex._blocks[{i}].step")
             lines.append(f"    in{i} = ex.inputs[{name!r}]")
         lines.append("    def scan(reads):")
+
         def target(ref: str | None) -> str:
             if ref is None:
                 return "_"
@@ -140,7 +141,9 @@ class Executor:
             return f"in{idx[b]}[{p!r}]"
 
         for channel, io in spec.io_inputs.items():
-            lines.append(f"        {target(io.value)}, {target(io.status)} = reads.get({channel!r}, _missing)")
+            lines.append(
+                f"        {target(io.value)}, {target(io.status)} = reads.get({channel!r}, _missing)"
+            )
         delayed: list[str] = []
         for i, name in enumerate(self.order):
             lines.append(f"        o, states[{i}] = step{i}(states[{i}], in{i})")

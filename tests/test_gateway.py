@@ -1,0 +1,700 @@
+"""The OPC UA gateway as a real process, against a fake engine that speaks runtime/ipc.py.
+
+The fake engine is an asyncio server in the test: it sends ``hello`` with a small tag table built
+from real ``TagInfo`` objects and a full scan, answers writes with statuses it decides (SP > 100 is
+BadOutOfRange) and records every message. An asyncua client checks what operators see. Nothing
+sleeps: the tests wait for log lines on the gateway's stdout, for messages at the fake engine, or
+for data changes on an OPC UA subscription, each with a deadline.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import math
+import os
+import signal
+import socket
+import sys
+from collections.abc import AsyncIterator, Callable
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import pytest
+import pytest_asyncio
+from asyncua import Client, Node, ua
+
+from runtime import ipc
+from runtime.gateway import Hello, TagSpec
+from runtime.tags import TagInfo
+
+module_loop = pytest.mark.asyncio(loop_scope="module")  # one gateway process serves these tests
+
+ROOT = Path(__file__).resolve().parents[1]
+NS_URI = "urn:softdcs:test"
+DEADLINE_S = 20.0
+
+S = ua.StatusCodes
+PV, SP, TARGET, ADAPT, SCAN_COUNT, A, VERSION = range(7)
+TAGS = [
+    TagInfo(PV, "L1/PV", "real", False, "m3/h", (0.0, 100.0), "process value"),
+    TagInfo(SP, "L1/SP", "real", True, "m3/h", None, "working setpoint"),
+    TagInfo(TARGET, "L1/MODE_BLK/TARGET", "int", True, doc="target mode: OOS 128, MAN 16, AUTO 8"),
+    TagInfo(ADAPT, "L1/ADAPT_ENABLE", "bool", True),
+    TagInfo(SCAN_COUNT, "Diagnostics/SCAN_COUNT", "int"),
+    TagInfo(A, "L1/A", "real", doc="gain weight a"),
+    TagInfo(VERSION, "Diagnostics/VERSION", "string"),
+]
+METHODS = [{"path": "L1/ResetWeights", "doc": "a = b = 1, n = 0"}, {"path": "L1/FreezeAdaptation", "doc": ""}]
+SCAN_TIME = 1_767_225_600.125  # 2026-01-01T00:00:00.125Z
+FIRST_VALUES: dict[int, tuple[Any, int]] = {
+    PV: (42.5, 0),
+    SP: (20.0, 0),
+    TARGET: (8, 0),
+    ADAPT: (True, 0),
+    SCAN_COUNT: (None, 0),  # not available yet
+    A: (math.nan, 0),
+    VERSION: ("0.1.0", 0),
+}
+SP_TIMEOUT = 99.0  # the fake engine never answers a write of this SP
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def _utc(t: float) -> datetime:
+    return datetime.fromtimestamp(t, UTC)
+
+
+class FakeEngine:
+    """The engine's side of runtime/ipc.py, with the write and call rules a test needs."""
+
+    def __init__(self, tags: list[TagInfo], values: dict[int, tuple[Any, int]], controller: str = "CTRL1"):
+        self.hello = {
+            "type": "hello",
+            "controller": controller,
+            "scan_period_s": 0.1,
+            "engine_pid": os.getpid(),
+            "tags": [t.to_json() for t in tags],
+            "methods": METHODS,
+        }
+        self.values = dict(values)
+        self.scan_time = SCAN_TIME
+        self.scan_no = 0
+        self.received: list[dict[str, Any]] = []
+        self.connections = 0
+        self.port = 0
+        self._arrived = asyncio.Condition()
+        self._server: asyncio.Server | None = None
+        self._writer: asyncio.StreamWriter | None = None
+
+    async def start(self, port: int = 0) -> None:
+        self._server = await asyncio.start_server(self._on_client, "127.0.0.1", port, limit=ipc.MAX_LINE)
+        self.port = self._server.sockets[0].getsockname()[1]
+
+    async def stop_listening(self) -> None:
+        if self._server is not None:
+            self._server.close()
+            await self._server.wait_closed()
+            self._server = None
+
+    async def drop(self) -> None:
+        """Close the gateway's connection (the engine died, or the link broke)."""
+        if self._writer is not None:
+            self._writer.close()
+            with contextlib.suppress(ConnectionError):
+                await self._writer.wait_closed()
+            self._writer = None
+
+    def scan(self, changes: dict[int, tuple[Any, int]], full: bool = False, t: float | None = None) -> None:
+        self.values.update(changes)
+        self.scan_no += 1
+        self.scan_time = t if t is not None else self.scan_time + 0.1
+        rows = self.values if full else changes
+        msg = {
+            "type": "scan",
+            "scan": self.scan_no,
+            "time": self.scan_time,
+            "full": full,
+            "values": [[i, v, st] for i, (v, st) in rows.items()],
+        }
+        assert self._writer is not None
+        self._writer.write(ipc.encode(msg))
+
+    async def next_message(self, kind: str, after: int = 0) -> dict[str, Any]:
+        """The first message of ``kind`` received at index >= ``after``."""
+
+        def find() -> dict[str, Any] | None:
+            return next((m for m in self.received[after:] if m.get("type") == kind), None)
+
+        async with asyncio.timeout(DEADLINE_S), self._arrived:
+            await self._arrived.wait_for(lambda: find() is not None)
+        msg = find()
+        assert msg is not None
+        return msg
+
+    async def _on_client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self.connections += 1
+        self._writer = writer
+        writer.write(ipc.encode(self.hello))
+        self.scan({}, full=True, t=self.scan_time)
+        try:
+            while (msg := await ipc.read_message(reader)) is not None:
+                async with self._arrived:
+                    self.received.append(msg)
+                    self._arrived.notify_all()
+                reply = self._reply(msg)
+                if reply is not None:
+                    writer.write(ipc.encode(reply))
+        except ConnectionError:
+            pass
+
+    def _reply(self, msg: dict[str, Any]) -> dict[str, Any] | None:
+        if msg["type"] == "write":
+            if any(tag == SP and value == SP_TIMEOUT for tag, value in msg["items"]):
+                return None
+            status = [S.BadOutOfRange if tag == SP and value > 100 else S.Good for tag, value in msg["items"]]
+            return {"type": "write_result", "rid": msg["rid"], "status": status}
+        if msg["type"] == "call":
+            status = S.BadInvalidState if msg["path"] == "L1/FreezeAdaptation" else S.Good
+            return {"type": "call_result", "rid": msg["rid"], "status": status}
+        return None
+
+
+class GatewayProcess:
+    """``python -m runtime.gateway`` as a subprocess; its JSON log lines are collected as they come."""
+
+    def __init__(self, engine_port: int, tmp: Path) -> None:
+        self.opc_port = _free_port()
+        self.url = f"opc.tcp://127.0.0.1:{self.opc_port}/softdcs/"
+        self.engine_port = engine_port
+        self.stderr_path = tmp / f"gateway-{self.opc_port}.stderr"
+        self.events: list[dict[str, Any]] = []
+        self.proc: asyncio.subprocess.Process | None = None
+        self._arrived = asyncio.Condition()
+        self._reader: asyncio.Task[None] | None = None
+
+    async def start(self) -> None:
+        with self.stderr_path.open("wb") as err:
+            self.proc = await asyncio.create_subprocess_exec(
+                sys.executable,
+                "-m",
+                "runtime.gateway",
+                "--engine",
+                f"127.0.0.1:{self.engine_port}",
+                "--endpoint",
+                self.url,
+                "--namespace-uri",
+                NS_URI,
+                cwd=ROOT,
+                stdout=asyncio.subprocess.PIPE,
+                stderr=err,
+            )
+        self._reader = asyncio.create_task(self._read())
+
+    async def _read(self) -> None:
+        assert self.proc is not None and self.proc.stdout is not None
+        async for line in self.proc.stdout:
+            try:
+                event = json.loads(line)
+            except ValueError:
+                event = {"event": "<not json>", "line": line.decode(errors="replace")}
+            async with self._arrived:
+                self.events.append(event)
+                self._arrived.notify_all()
+
+    def find(self, event: str, after: int = 0, **fields: Any) -> list[dict[str, Any]]:
+        return [
+            e
+            for e in self.events[after:]
+            if e.get("event") == event and all(e.get(k) == v for k, v in fields.items())
+        ]
+
+    async def wait_event(self, event: str, after: int = 0, **fields: Any) -> dict[str, Any]:
+        try:
+            async with asyncio.timeout(DEADLINE_S), self._arrived:
+                await self._arrived.wait_for(lambda: bool(self.find(event, after, **fields)))
+        except TimeoutError:
+            raise AssertionError(
+                f"no {event} {fields} from the gateway; stdout: {self.events[-10:]}; "
+                f"stderr: {self.stderr_path.read_text()[-2000:]}"
+            ) from None
+        return self.find(event, after, **fields)[0]
+
+    async def terminate(self) -> int:
+        assert self.proc is not None
+        self.proc.send_signal(signal.SIGTERM)
+        async with asyncio.timeout(DEADLINE_S):
+            rc = await self.proc.wait()
+        if self._reader is not None:
+            await self._reader
+        return rc
+
+    async def kill(self) -> None:
+        """Teardown: SIGKILL by PID if still running, then reap it."""
+        if self.proc is None:
+            return
+        if self.proc.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.proc.pid, signal.SIGKILL)
+        async with asyncio.timeout(DEADLINE_S):
+            await self.proc.wait()
+            if self._reader is not None:
+                await self._reader
+
+
+class Watch:
+    """The latest DataValue of subscribed nodes, and a way to wait for a condition on one."""
+
+    def __init__(self) -> None:
+        self.latest: dict[ua.NodeId, ua.DataValue] = {}
+        self._changed = asyncio.Event()
+
+    def datachange_notification(self, node: Node, val: Any, data: Any) -> None:
+        self.latest[node.nodeid] = data.monitored_item.Value
+        self._changed.set()
+
+    async def until(self, node: Node, ok: Callable[[ua.DataValue], bool]) -> ua.DataValue:
+        async with asyncio.timeout(DEADLINE_S):
+            while True:
+                dv = self.latest.get(node.nodeid)
+                if dv is not None and ok(dv):
+                    return dv
+                self._changed.clear()
+                await self._changed.wait()
+
+
+class Rig:
+    def __init__(self, engine: FakeEngine, gateway: GatewayProcess, client: Client, idx: int) -> None:
+        self.engine = engine
+        self.gateway = gateway
+        self.client = client
+        self.idx = idx
+
+    def node(self, path: str) -> Node:
+        return self.client.get_node(ua.NodeId(f"CTRL1.{path.replace('/', '.')}", self.idx))
+
+    async def watch(self, *paths: str) -> Watch:
+        watch = Watch()
+        sub = await self.client.create_subscription(10, watch)
+        await sub.subscribe_data_change([self.node(p) for p in paths])
+        return watch
+
+
+@pytest_asyncio.fixture(loop_scope="module", scope="module")
+async def rig(tmp_path_factory: pytest.TempPathFactory) -> AsyncIterator[Rig]:
+    engine = FakeEngine(TAGS, FIRST_VALUES)
+    await engine.start()
+    gateway = GatewayProcess(engine.port, tmp_path_factory.mktemp("gateway"))
+    try:
+        await gateway.start()
+        await gateway.wait_event("gateway_ready")
+        client = Client(gateway.url)
+        async with client:
+            yield Rig(engine, gateway, client, await client.get_namespace_index(NS_URI))
+    finally:
+        await gateway.kill()
+        await engine.drop()
+        await engine.stop_listening()
+
+
+def _dv(value: Any, vtype: ua.VariantType, **kw: Any) -> ua.DataValue:
+    """A DataValue as a careful client writes it: no status, no timestamps."""
+    return ua.DataValue(ua.Variant(value, vtype), **kw)
+
+
+async def _write(client: Client, nodes: list[Node], dvs: list[ua.DataValue]) -> list[int]:
+    res = await client.write_values(nodes, dvs, raise_on_partial_error=False)
+    return [r.value for r in res]
+
+
+# --- address space ------------------------------------------------------------------------------
+
+
+@module_loop
+async def test_ready_line_names_the_endpoint(rig: Rig) -> None:
+    """gateway_ready is logged once, with the endpoint, after the first full scan."""
+    ready = rig.gateway.find("gateway_ready")
+    assert len(ready) == 1
+    assert ready[0]["endpoint"] == rig.gateway.url
+    assert ready[0]["controller"] == "CTRL1"
+    assert ready[0]["tags"] == len(TAGS)
+
+
+@module_loop
+async def test_layout_browse_names_and_node_ids(rig: Rig) -> None:
+    """Objects/CTRL1/<segment objects>/<param>; browse and display names are the last segment."""
+    ctrl = await rig.client.nodes.objects.get_child(f"{rig.idx}:CTRL1")
+    assert ctrl.nodeid == ua.NodeId("CTRL1", rig.idx)
+    assert await ctrl.read_node_class() == ua.NodeClass.Object
+    assert sorted(c.Name for c in [await n.read_browse_name() for n in await ctrl.get_children()]) == [
+        "Diagnostics",
+        "L1",
+    ]
+    l1 = await ctrl.get_child(f"{rig.idx}:L1")
+    names = {(await n.read_browse_name()).Name: n for n in await l1.get_children()}
+    assert set(names) == {"PV", "SP", "MODE_BLK", "ADAPT_ENABLE", "A", "ResetWeights", "FreezeAdaptation"}
+    target = await l1.get_child([f"{rig.idx}:MODE_BLK", f"{rig.idx}:TARGET"])
+    assert target.nodeid == ua.NodeId("CTRL1.L1.MODE_BLK.TARGET", rig.idx)
+    assert (await target.read_browse_name()) == ua.QualifiedName("TARGET", rig.idx)
+    assert (await target.read_display_name()).Text == "TARGET"
+    assert (await names["MODE_BLK"].read_browse_name()).Name == "MODE_BLK"
+    assert names["MODE_BLK"].nodeid == ua.NodeId("CTRL1.L1.MODE_BLK", rig.idx)
+    assert await names["MODE_BLK"].read_node_class() == ua.NodeClass.Object
+    assert await names["ResetWeights"].read_node_class() == ua.NodeClass.Method
+    assert names["SP"].nodeid == ua.NodeId("CTRL1.L1.SP", rig.idx)
+    assert (await target.read_description()).Text == "target mode: OOS 128, MAN 16, AUTO 8"
+
+
+@module_loop
+async def test_analog_items_data_types_and_units(rig: Rig) -> None:
+    """real+eu → AnalogItemType (EURange, EngineeringUnits); kinds → Double/Int32/Boolean/String."""
+    pv = rig.node("L1/PV")
+    assert (await pv.read_type_definition()) == ua.NodeId(ua.ObjectIds.AnalogItemType)
+    assert await pv.read_data_type() == ua.NodeId(ua.ObjectIds.Double)
+    assert await pv.read_value_rank() == ua.ValueRank.Scalar
+    eu_range = await (await pv.get_child("0:EURange")).read_value()
+    assert (eu_range.Low, eu_range.High) == (0.0, 100.0)
+    units = await (await pv.get_child("0:EngineeringUnits")).read_value()
+    assert units.UnitId == 5067080  # "MQH"
+    assert units.NamespaceUri == "http://www.opcfoundation.org/UA/units/un/cefact"
+    assert units.DisplayName.Text == "m³/h"
+    children = {(await c.read_browse_name()).Name for c in await pv.get_children()}
+    assert children == {"EURange", "EngineeringUnits"}  # no null optional placeholders
+    assert (await pv.read_description()).Text == "process value"
+
+    sp = rig.node("L1/SP")  # a unit but no range: AnalogUnitType, EngineeringUnits only
+    assert (await sp.read_type_definition()) == ua.NodeId(ua.ObjectIds.AnalogUnitType)
+    assert {(await c.read_browse_name()).Name for c in await sp.get_children()} == {"EngineeringUnits"}
+
+    plain = {
+        "L1/A": ua.ObjectIds.Double,
+        "L1/MODE_BLK/TARGET": ua.ObjectIds.Int32,
+        "L1/ADAPT_ENABLE": ua.ObjectIds.Boolean,
+        "Diagnostics/SCAN_COUNT": ua.ObjectIds.Int32,
+        "Diagnostics/VERSION": ua.ObjectIds.String,
+    }
+    for path, datatype in plain.items():
+        node = rig.node(path)
+        assert await node.read_data_type() == ua.NodeId(datatype), path
+        assert (await node.read_type_definition()) == ua.NodeId(ua.ObjectIds.BaseDataVariableType), path
+
+
+@module_loop
+async def test_access_levels(rig: Rig) -> None:
+    """CurrentRead everywhere; CurrentWrite exactly on writable tags, in AccessLevel and UserAccessLevel."""
+    read = ua.AccessLevel.CurrentRead.mask
+    write = ua.AccessLevel.CurrentWrite.mask
+    for tag in TAGS:
+        node = rig.node(tag.path)
+        expected = read | (write if tag.writable else 0)
+        al = (await node.read_attribute(ua.AttributeIds.AccessLevel)).Value.Value
+        ual = (await node.read_attribute(ua.AttributeIds.UserAccessLevel)).Value.Value
+        assert (al, ual) == (expected, expected), tag.path
+
+
+@module_loop
+async def test_values_carry_status_and_scan_time(rig: Rig) -> None:
+    """Every value is (value, status, SourceTimestamp = scan time); None → BadWaitingForInitialData."""
+    pv = await rig.node("L1/PV").read_data_value()
+    assert pv.Value.Value == 42.5
+    assert pv.Value.VariantType == ua.VariantType.Double
+    assert pv.StatusCode.is_good()
+    assert pv.SourceTimestamp == _utc(SCAN_TIME)
+    assert pv.ServerTimestamp is not None
+
+    target = await rig.node("L1/MODE_BLK/TARGET").read_data_value()
+    assert (target.Value.Value, target.Value.VariantType) == (8, ua.VariantType.Int32)
+    assert (await rig.node("L1/ADAPT_ENABLE").read_value()) is True
+    assert (await rig.node("Diagnostics/VERSION").read_value()) == "0.1.0"
+    assert math.isnan(await rig.node("L1/A").read_value())
+
+    count = await rig.node("Diagnostics/SCAN_COUNT").read_data_value(raise_on_bad_status=False)
+    assert count.StatusCode.value == S.BadWaitingForInitialData
+    assert count.SourceTimestamp == _utc(SCAN_TIME)
+
+
+@module_loop
+async def test_scan_updates_values_and_statuses(rig: Rig) -> None:
+    """A scan message with changed tags is applied as it comes, status included."""
+    watch = await rig.watch("Diagnostics/SCAN_COUNT", "L1/A")
+    rig.engine.scan({SCAN_COUNT: (7, 0), A: (1.25, S.UncertainLastUsableValue)})
+    count = await watch.until(rig.node("Diagnostics/SCAN_COUNT"), lambda dv: dv.Value.Value == 7)
+    assert count.StatusCode.is_good()
+    assert count.SourceTimestamp == _utc(rig.engine.scan_time)
+    a = await watch.until(rig.node("L1/A"), lambda dv: dv.Value.Value == 1.25)
+    assert a.StatusCode.value == S.UncertainLastUsableValue
+
+
+# --- writes --------------------------------------------------------------------------------------
+
+
+@module_loop
+async def test_mixed_batch_gets_one_status_per_item(rig: Rig) -> None:
+    """One Write: good SP, SP out of range, PV read-only, String to SP → Good, OutOfRange, NotWritable,
+    TypeMismatch; only the two type-correct SP items reach the engine, in one write."""
+    sp, pv = rig.node("L1/SP"), rig.node("L1/PV")
+    seen = len(rig.engine.received)
+    logged = len(rig.gateway.events)
+    codes = await _write(
+        rig.client,
+        [sp, sp, pv, sp],
+        [
+            _dv(50.0, ua.VariantType.Double),
+            _dv(150.0, ua.VariantType.Double),
+            _dv(1.0, ua.VariantType.Double),
+            _dv("abc", ua.VariantType.String),
+        ],
+    )
+    assert codes == [S.Good, S.BadOutOfRange, S.BadNotWritable, S.BadTypeMismatch]
+    writes = [m for m in rig.engine.received[seen:] if m["type"] == "write"]
+    assert len(writes) == 1
+    assert writes[0]["items"] == [[SP, 50.0], [SP, 150.0]]
+    assert writes[0]["user"] == "anonymous"
+
+    audit = [(e["path"], e["old"], e["new"], e["status"]) for e in rig.gateway.find("operator_write", logged)]
+    assert audit == [
+        ("L1/SP", 20.0, 50.0, "Good"),
+        ("L1/SP", 20.0, 150.0, "BadOutOfRange"),
+        ("L1/PV", 42.5, 1.0, "BadNotWritable"),
+        ("L1/SP", 20.0, "abc", "BadTypeMismatch"),
+    ]
+    assert all(e["user"] == "anonymous" for e in rig.gateway.find("operator_write", logged))
+
+
+@module_loop
+async def test_accepted_write_waits_for_the_engine_scan(rig: Rig) -> None:
+    """The node keeps the engine's value after an accepted write until a scan carries the new one."""
+    sp = rig.node("L1/SP")
+    watch = await rig.watch("L1/SP")
+    assert await _write(rig.client, [sp], [_dv(60.0, ua.VariantType.Double)]) == [S.Good]
+    assert await sp.read_value() == 20.0
+    rig.engine.scan({SP: (60.0, 0)})
+    dv = await watch.until(sp, lambda dv: dv.Value.Value == 60.0)
+    assert dv.SourceTimestamp == _utc(rig.engine.scan_time)
+
+
+@module_loop
+async def test_write_checks_by_kind(rig: Rig) -> None:
+    """Float widens to Double and small ints to Int32; other types, Bad status or timestamps are refused."""
+    sp, target, adapt = rig.node("L1/SP"), rig.node("L1/MODE_BLK/TARGET"), rig.node("L1/ADAPT_ENABLE")
+    seen = len(rig.engine.received)
+    now = datetime.now(UTC)
+    codes = await _write(
+        rig.client,
+        [sp, target, target, adapt, target, adapt, sp, sp],
+        [
+            _dv(12.5, ua.VariantType.Float),
+            _dv(16, ua.VariantType.Int32),
+            _dv(128, ua.VariantType.UInt16),
+            _dv(False, ua.VariantType.Boolean),
+            _dv(16.0, ua.VariantType.Double),
+            _dv(1, ua.VariantType.Int32),
+            _dv(30.0, ua.VariantType.Double, SourceTimestamp=now),
+            _dv(30.0, ua.VariantType.Double, StatusCode=ua.StatusCode(S.UncertainLastUsableValue)),
+        ],
+    )
+    assert codes == [
+        S.Good,
+        S.Good,
+        S.Good,
+        S.Good,
+        S.BadTypeMismatch,
+        S.BadTypeMismatch,
+        S.Good,  # a client timestamp is ignored: the engine stamps values
+        S.BadWriteNotSupported,
+    ]
+    write = await rig.engine.next_message("write", seen)
+    assert write["items"] == [[SP, 12.5], [TARGET, 16], [TARGET, 128], [ADAPT, False], [SP, 30.0]]
+    assert [type(v) for _, v in write["items"]] == [float, int, int, bool, float]
+
+
+@module_loop
+async def test_plain_asyncua_write_value_is_accepted_despite_its_timestamp(rig: Rig) -> None:
+    """asyncua's ``write_value(x)`` adds a SourceTimestamp; it is ignored and the write forwarded."""
+    seen = len(rig.engine.received)
+    await rig.node("L1/SP").write_value(ua.Variant(30.0, ua.VariantType.Double))
+    write = await rig.engine.next_message("write", seen)
+    assert write["items"] == [[SP, 30.0]]
+
+
+@module_loop
+async def test_other_attributes_and_nodes_use_asyncua_rules(rig: Rig) -> None:
+    """Non-Value attributes of tag nodes, and other nodes, go to asyncua's own write (no Admin)."""
+    seen = len(rig.engine.received)
+    name = _dv(ua.LocalizedText("X"), ua.VariantType.LocalizedText)
+    res = await rig.client.uaclient.write_attributes(
+        [rig.node("L1/SP").nodeid], [name], ua.AttributeIds.DisplayName
+    )
+    assert res[0].value == S.BadUserAccessDenied
+    state = rig.client.get_node(ua.ObjectIds.Server_ServerStatus_BuildInfo_ProductName)
+    assert await _write(rig.client, [state], [_dv("x", ua.VariantType.String)]) == [S.BadUserAccessDenied]
+    assert not [m for m in rig.engine.received[seen:] if m["type"] == "write"]
+
+
+@module_loop
+async def test_engine_silence_is_bad_timeout(rig: Rig) -> None:
+    """A write the engine does not answer within 2 s is BadTimeout."""
+    res = await _write(rig.client, [rig.node("L1/SP")], [_dv(SP_TIMEOUT, ua.VariantType.Double)])
+    assert res == [S.BadTimeout]
+    assert rig.gateway.find("operator_write", new=SP_TIMEOUT, status="BadTimeout")
+
+
+# --- methods and users ---------------------------------------------------------------------------
+
+
+@module_loop
+async def test_methods_are_forwarded_with_the_session_user(rig: Rig) -> None:
+    """Calls go to the engine as ``call`` with the session's user name; a Bad result fails the call."""
+    client = Client(rig.gateway.url)
+    client.set_user("op1")
+    client.set_password("secret")
+    async with client:
+        l1 = client.get_node(ua.NodeId("CTRL1.L1", rig.idx))
+        seen = len(rig.engine.received)
+        assert await l1.call_method(f"{rig.idx}:ResetWeights") is None
+        call = await rig.engine.next_message("call", seen)
+        assert (call["path"], call["user"]) == ("L1/ResetWeights", "op1")
+        with pytest.raises(ua.uaerrors.BadInvalidState):
+            await l1.call_method(f"{rig.idx}:FreezeAdaptation")
+        with pytest.raises(ua.uaerrors.BadTooManyArguments):
+            await l1.call_method(f"{rig.idx}:ResetWeights", ua.Variant(1, ua.VariantType.Int32))
+
+        seen = len(rig.engine.received)
+        sp = client.get_node(ua.NodeId("CTRL1.L1.SP", rig.idx))
+        assert await _write(client, [sp], [_dv(55.0, ua.VariantType.Double)]) == [S.Good]
+        assert (await rig.engine.next_message("write", seen))["user"] == "op1"
+    calls = [(e["user"], e["path"], e["status"]) for e in rig.gateway.find("operator_call")]
+    assert calls[:2] == [
+        ("op1", "L1/ResetWeights", "Good"),
+        ("op1", "L1/FreezeAdaptation", "BadInvalidState"),
+    ]
+    assert rig.gateway.find("operator_write", user="op1", path="L1/SP", new=55.0, status="Good")
+
+
+# --- link loss, reconnect, resync ----------------------------------------------------------------
+
+
+@module_loop
+async def test_link_loss_reconnect_resync_and_rebuild(tmp_path: Path) -> None:
+    """Gateway first, engine later; a dropped link → BadNoCommunication; the engine's return →
+    hello + full scan resync on the same nodes; a different tag set → a rebuilt address space;
+    SIGTERM → exit 0."""
+    engine = FakeEngine(TAGS, FIRST_VALUES)
+    port = _free_port()
+    gateway = GatewayProcess(port, tmp_path)
+    try:
+        await gateway.start()
+        await gateway.wait_event("engine_unreachable")  # retrying with backoff
+        await engine.start(port)
+        await gateway.wait_event("gateway_ready")
+        async with Client(gateway.url) as client:
+            idx = await client.get_namespace_index(NS_URI)
+            rig = Rig(engine, gateway, client, idx)
+            pv, sp = rig.node("L1/PV"), rig.node("L1/SP")
+            assert await pv.read_value() == 42.5
+
+            # the engine goes away
+            mark = len(gateway.events)
+            await engine.stop_listening()
+            await engine.drop()
+            await gateway.wait_event("engine_link_lost", mark)
+            lost = await pv.read_data_value(raise_on_bad_status=False)
+            assert lost.StatusCode.value == S.BadNoCommunication
+            assert lost.SourceTimestamp == _utc(SCAN_TIME)  # the last scan's time
+            assert lost.Value.Value is None  # Bad → null value on the wire (Part 4 §7.7.1, asyncua)
+            for tag in TAGS:
+                dv = await rig.node(tag.path).read_data_value(raise_on_bad_status=False)
+                assert dv.StatusCode.value == S.BadNoCommunication, tag.path
+            assert await _write(client, [sp], [_dv(50.0, ua.VariantType.Double)]) == [S.BadNoCommunication]
+            with pytest.raises(ua.uaerrors.BadNoCommunication):
+                await client.get_node(ua.NodeId("CTRL1.L1", idx)).call_method(f"{idx}:ResetWeights")
+            assert gateway.find("operator_write", mark, status="BadNoCommunication", old=20.0)
+
+            # it comes back with the same tags and new values: same nodes, resynchronised
+            watch = await rig.watch("L1/PV")
+            mark = len(gateway.events)
+            engine.values[PV] = (43.0, 0)
+            engine.scan_time = SCAN_TIME + 10.0
+            await engine.start(port)
+            await gateway.wait_event("engine_link_up", mark, address_space="reused")
+            dv = await watch.until(pv, lambda dv: dv.StatusCode.is_good() and dv.Value.Value == 43.0)
+            assert dv.SourceTimestamp == _utc(SCAN_TIME + 10.0)
+            assert engine.connections == 2
+            assert len(gateway.find("gateway_ready")) == 1
+
+            # a different tag set: the address space is rebuilt
+            mark = len(gateway.events)
+            await engine.stop_listening()
+            await engine.drop()
+            await gateway.wait_event("engine_link_lost", mark)
+            tags = [*TAGS[:5], TagInfo(5, "L2/PV", "real", False, "degC", (0.0, 200.0))]
+            other = FakeEngine(tags, {**{i: FIRST_VALUES[i] for i in range(5)}, 5: (150.0, 0)})
+            await other.start(port)
+            await gateway.wait_event("engine_link_up", mark, address_space="built")
+            l2pv = client.get_node(ua.NodeId("CTRL1.L2.PV", idx))
+            watch = await rig.watch("L2/PV")
+            await watch.until(l2pv, lambda dv: dv.Value.Value == 150.0)
+            units = await (await l2pv.get_child("0:EngineeringUnits")).read_value()
+            assert (units.UnitId, units.DisplayName.Text) == (0x43454C, "°C")
+            gone = await rig.node("L1/A").read_data_value(raise_on_bad_status=False)
+            assert gone.StatusCode.value == S.BadNodeIdUnknown
+            await other.drop()
+            await other.stop_listening()
+        assert await gateway.terminate() == 0
+        assert gateway.find("gateway_stopped")
+    finally:
+        await gateway.kill()
+        await engine.drop()
+        await engine.stop_listening()
+
+
+# --- the hello contract, in process --------------------------------------------------------------
+
+
+def test_tag_spec_reads_taginfo_json() -> None:
+    """The gateway's parser reads exactly what runtime.tags.TagInfo writes."""
+    for tag in TAGS:
+        spec = TagSpec.from_json(tag.to_json())
+        assert (spec.id, spec.path, spec.kind, spec.writable, spec.unit, spec.eu, spec.doc) == (
+            tag.id,
+            tag.path,
+            tag.kind,
+            tag.writable,
+            tag.unit,
+            tag.eu,
+            tag.doc,
+        )
+
+
+@pytest.mark.parametrize(
+    ("tags", "methods", "match"),
+    [
+        ([TAGS[0], TAGS[0]], [], "duplicate ids"),
+        ([TAGS[0], TagInfo(9, "L1/PV", "real")], [], "published twice"),
+        ([TAGS[0], TagInfo(9, "L1/PV/HI", "real")], [], "parent of others"),
+        ([TagInfo(9, "PV", "real")], [], "expected <object>"),
+        ([TagInfo(9, "L1/P.V", "real")], [], "expected <object>"),
+        ([TAGS[0]], [{"path": "L1/PV"}], "published twice"),
+    ],
+)
+def test_hello_that_cannot_be_published_is_refused(
+    tags: list[TagInfo], methods: list[dict[str, str]], match: str
+) -> None:
+    """Every node needs a unique NodeId; a hello that breaks this names the offending paths."""
+    msg = {"type": "hello", "controller": "C", "tags": [t.to_json() for t in tags], "methods": methods}
+    with pytest.raises(ValueError, match=match):
+        Hello.from_json(msg)
+
+
+def test_hello_with_unknown_kind_is_refused() -> None:
+    """A kind the gateway cannot map to a DataType is a ValueError naming the tag."""
+    bad = {**TAGS[0].to_json(), "kind": "complex"}
+    with pytest.raises(ValueError, match="L1/PV"):
+        Hello.from_json({"controller": "C", "tags": [bad]})

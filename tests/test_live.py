@@ -1,0 +1,308 @@
+"""Live integration: the plant simulator and the controller as real processes on loopback, an
+asyncua client as the operator. Free ports, bounded waits on conditions, processes killed by PID."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+from asyncua import Client, ua
+
+from blocks import modes
+from configs.live import CONTROLLER_NAMESPACE, PLANT_NAMESPACE
+from runtime.procs import ROOT, Child, free_port, spawn
+
+LIVE = ROOT / "configs" / "live"
+EXE = [sys.executable, "-m", "runtime.cli"]
+SCALE = 20.0  # 1 s scans every 50 ms of wall-clock time
+BAD_OUT_OF_RANGE = ua.StatusCodes.BadOutOfRange
+BAD_TYPE_MISMATCH = ua.StatusCodes.BadTypeMismatch
+BAD_NOT_WRITABLE = ua.StatusCodes.BadNotWritable
+BAD_INVALID_STATE = ua.StatusCodes.BadInvalidState
+
+
+class Node:
+    """One running plant + controller pair and the URLs to reach them."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.plant_port = free_port()
+        self.plant_url = f"opc.tcp://127.0.0.1:{self.plant_port}/plant/"
+        self.gateway_url = f"opc.tcp://127.0.0.1:{free_port()}/softdcs/"
+        self.engine_port = free_port()
+        self.plant: Child | None = None
+        self.ctrl: Child | None = None
+
+    def start_plant(self, u0: float | None = None, steady: bool = False) -> None:
+        cfg = LIVE / "plant_sim_a.yaml"
+        if u0 is not None or steady:
+            # Without the scheduled disturbance, and (on a restart) at the operating point it had:
+            # a real plant does not reset when its I/O server restarts.
+            data = yaml.safe_load(cfg.read_text())
+            data["units"][0]["u0"] = 0.0 if u0 is None else u0
+            data["units"][0]["plant"]["disturbances"] = []
+            cfg = self.tmp / "plant.yaml"
+            cfg.write_text(yaml.safe_dump(data))
+        self.plant = spawn(
+            "plant", [*EXE, "plant", str(cfg), "--endpoint", self.plant_url, "--time-scale", str(SCALE)]
+        )
+        self.plant.wait_for("plant_ready", 30.0)
+        self.plant.drain()
+
+    def start_controller(self) -> None:
+        self.ctrl = spawn(
+            "controller",
+            [
+                *EXE, "run", str(LIVE / "controller_sim_a.yaml"),
+                "--plant-endpoint", self.plant_url,
+                "--gateway-endpoint", self.gateway_url,
+                "--engine-port", str(self.engine_port),
+                "--time-scale", str(SCALE),
+                "--json-logs",
+            ],
+        )  # fmt: skip
+        self.ctrl.wait_for("gateway_ready", 40.0)
+        self.ctrl.drain()
+
+    def stop(self) -> None:
+        for c in (self.ctrl, self.plant):
+            if c is not None:
+                c.stop()
+
+
+@pytest.fixture
+def node(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Node]:
+    n = Node(tmp_path)
+    try:
+        n.start_plant(steady=request.node.get_closest_marker("steady_plant") is not None)
+        n.start_controller()
+        yield n
+    finally:
+        n.stop()
+
+
+async def connect(url: str, namespace: str) -> tuple[Client, int]:
+    client = Client(url, timeout=5.0)
+    await client.connect()
+    return client, await client.get_namespace_index(namespace)
+
+
+def tag(ns: int, path: str) -> ua.NodeId:
+    return ua.NodeId.from_string(f"ns={ns};s=CTRL1.{path.replace('/', '.')}")
+
+
+async def until(pred: Callable[[], Awaitable[Any]], timeout_s: float, what: str) -> Any:
+    """Poll ``pred`` until it returns something truthy; fail after ``timeout_s`` (never sleeps blind)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        got = await pred()
+        if got:
+            return got
+        await asyncio.sleep(0.02)  # the controller scans every 50 ms; poll faster than that
+    pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
+
+
+class Operator:
+    """An asyncua client on the controller's gateway."""
+
+    def __init__(self, client: Client, ns: int) -> None:
+        self.client = client
+        self.ns = ns
+
+    async def read(self, path: str) -> ua.DataValue:
+        return await self.client.get_node(tag(self.ns, path)).read_data_value(raise_on_bad_status=False)
+
+    async def value(self, path: str) -> Any:
+        return (await self.read(path)).Value.Value
+
+    async def write(self, items: list[tuple[str, ua.Variant]]) -> list[ua.StatusCode]:
+        params = ua.WriteParameters()
+        for path, variant in items:
+            wv = ua.WriteValue()
+            wv.NodeId = tag(self.ns, path)
+            wv.AttributeId = ua.AttributeIds.Value
+            wv.Value = ua.DataValue(variant)
+            params.NodesToWrite.append(wv)
+        return await self.client.uaclient.write(params)
+
+
+@pytest.fixture
+async def operator(node: Node) -> AsyncIterator[Operator]:
+    client, ns = await connect(node.gateway_url, CONTROLLER_NAMESPACE)
+    try:
+        yield Operator(client, ns)
+    finally:
+        await client.disconnect()
+
+
+def double(x: float) -> ua.Variant:
+    return ua.Variant(x, ua.VariantType.Double)
+
+
+async def test_sp_write_and_pv_follows(operator: Operator) -> None:
+    """An operator writes SP over OPC UA; the scan applies it and PV settles on it."""
+    assert [s.value for s in await operator.write([("FIC101/SP", double(1.0))])] == [0]
+    await until(lambda: _near(operator, "FIC101/SP", 1.0, 1e-9), 5.0, "SP to come back from the engine")
+
+    async def settled() -> bool:
+        pv = await operator.value("FIC101/PV")
+        return abs(pv - 1.0) < 0.05 and await operator.value("FIC101/MODE_BLK/ACTUAL") == modes.AUTO
+
+    await until(settled, 60.0, "PV to reach the setpoint")
+    dv = await operator.read("FIC101/PV")
+    assert dv.StatusCode.is_good()
+    assert dv.SourceTimestamp is not None
+
+
+async def _near(op: Operator, path: str, target: float, tol: float) -> bool:
+    return abs(await op.value(path) - target) <= tol
+
+
+async def test_weights_adapt_as_tags_after_setpoint_changes(operator: Operator) -> None:
+    """sim_a's plant behind its mismatched model: A leaves 1 after the first setpoint change."""
+    assert await operator.value("FIC101/A") == 1.0
+    await operator.write([("FIC101/SP", double(1.0))])
+
+    async def adapted() -> bool:
+        return bool(await operator.value("FIC101/A") < 0.9)
+
+    await until(adapted, 30.0, "A to change")
+    assert 0.3 < await operator.value("FIC101/A") < 0.6  # the initial-slope ratio is 0.43
+    assert await operator.value("FIC101/UPDATE_COUNT") >= 1
+
+
+async def test_per_item_write_statuses_leave_the_state_unchanged(operator: Operator) -> None:
+    """One batch with out-of-range, NaN, wrong-type, read-only and OUT-in-AUTO items: one status each."""
+    await until(lambda: _is_auto(operator), 10.0, "AUTO")
+    sp_before = await operator.value("FIC101/SP")
+    out_before = await operator.value("FIC101/OUT")
+    statuses = await operator.write(
+        [
+            ("FIC101/SP", double(1e6)),
+            ("FIC101/SP", double(math.nan)),
+            ("FIC101/SP", ua.Variant("1.0", ua.VariantType.String)),
+            ("FIC101/PV", double(0.5)),
+            ("FIC101/OUT", double(1.0)),
+            ("FIC101/MODE_BLK/TARGET", ua.Variant(3, ua.VariantType.Int32)),
+            ("FIC101/SP_RATE_UP", double(0.5)),
+        ]
+    )
+    assert [s.value for s in statuses] == [
+        BAD_OUT_OF_RANGE,
+        BAD_OUT_OF_RANGE,
+        BAD_TYPE_MISMATCH,
+        BAD_NOT_WRITABLE,
+        BAD_INVALID_STATE,
+        BAD_OUT_OF_RANGE,
+        0,
+    ]
+    await until(lambda: _near(operator, "FIC101/SP_RATE_UP", 0.5, 1e-12), 5.0, "the good item applied")
+    assert await operator.value("FIC101/SP") == sp_before
+    assert await operator.value("FIC101/MODE_BLK/TARGET") == modes.AUTO
+    assert abs(await operator.value("FIC101/OUT") - out_before) < 1.0
+
+
+async def _is_auto(op: Operator) -> bool:
+    return bool(await op.value("FIC101/MODE_BLK/ACTUAL") == modes.AUTO)
+
+
+async def test_out_is_writable_in_man(operator: Operator) -> None:
+    """In MAN the operator owns OUT: a write inside the limits is applied by the next scans."""
+    await operator.write([("FIC101/MODE_BLK/TARGET", ua.Variant(modes.MAN, ua.VariantType.Int32))])
+    await until(lambda: _mode_is(operator, modes.MAN), 5.0, "MAN")
+    assert [s.value for s in await operator.write([("FIC101/OUT", double(2.5))])] == [0]
+    await until(lambda: _near(operator, "FIC101/OUT", 2.5, 1e-9), 5.0, "OUT = 2.5")
+    assert [s.value for s in await operator.write([("FIC101/OUT", double(99.0))])] == [BAD_OUT_OF_RANGE]
+
+
+async def _mode_is(op: Operator, mode: int) -> bool:
+    return bool(await op.value("FIC101/MODE_BLK/ACTUAL") == mode)
+
+
+@pytest.mark.steady_plant
+async def test_plant_killed_then_restarted(node: Node, operator: Operator) -> None:
+    """Plant killed: PV Bad and OUT held within a scan plus the timeout. Restarted at the same
+    operating point: the loop recovers by itself, back to AUTO, without an output bump."""
+    await operator.write([("FIC101/SP", double(0.5))])
+    settled_since: list[float] = []
+
+    async def settled() -> bool:
+        # Near the setpoint for 2 s of wall-clock time (40 scans), not merely passing through it.
+        if not await _near(operator, "FIC101/PV", 0.5, 0.03):
+            settled_since.clear()
+            return False
+        settled_since.append(time.monotonic())
+        return settled_since[-1] - settled_since[0] > 2.0
+
+    await until(settled, 90.0, "a settled loop")
+    out_before = await operator.value("FIC101/OUT")
+    assert node.plant is not None
+    os.kill(node.plant.proc.pid, signal.SIGKILL)
+    node.plant.proc.wait(10)
+
+    async def pv_bad() -> bool:
+        return bool((await operator.read("FIC101/PV")).StatusCode.is_bad())
+
+    # One scan (50 ms) plus the timeout (25 ms), plus a gateway publish: well inside 2 s.
+    await until(pv_bad, 2.0, "PV to go Bad")
+    assert await operator.value("FIC101/MODE_BLK/ACTUAL") in (modes.IMAN, modes.MAN)
+    assert await operator.value("FIC101/OUT") == out_before
+    assert await operator.value("Diagnostics/PLANT_LINK") is False
+
+    node.start_plant(u0=out_before)
+    await until(lambda: _is_auto(operator), 20.0, "AUTO after the plant came back")
+    assert await operator.value("Diagnostics/PLANT_RECONNECTS") >= 1
+    assert abs(await operator.value("FIC101/OUT") - out_before) < 0.1
+    assert (await operator.read("FIC101/PV")).StatusCode.is_good()
+
+
+async def test_gateway_killed_engine_keeps_scanning(node: Node, operator: Operator) -> None:
+    """The gateway process dies: the engine keeps scanning (the plant sees its writes go on), and
+    a restarted gateway resynchronises from the engine."""
+    pid = await operator.value("Diagnostics/GATEWAY_PID")
+    scans_before = await operator.value("Diagnostics/SCAN_COUNT")
+    plant, pns = await connect(node.plant_url, PLANT_NAMESPACE)
+    try:
+        writes = plant.get_node(ua.NodeId.from_string(f"ns={pns};s=FIC101.MV_WRITES"))
+        w0 = await writes.read_value()
+        os.kill(pid, signal.SIGKILL)
+        await operator.client.disconnect()
+
+        async def more_writes() -> bool:
+            return bool(await writes.read_value() >= w0 + 20)
+
+        await until(more_writes, 10.0, "the engine to keep writing MVs while the gateway is down")
+    finally:
+        await plant.disconnect()
+    assert node.ctrl is not None
+    node.ctrl.proc.poll()
+    assert node.ctrl.proc.returncode is None
+
+    async def reconnect() -> Client | None:
+        try:
+            c, ns = await connect(node.gateway_url, CONTROLLER_NAMESPACE)
+        except (OSError, TimeoutError, ua.UaError):
+            return None
+        operator.client, operator.ns = c, ns
+        return c
+
+    await until(reconnect, 20.0, "the restarted gateway")
+    new_pid = await until(
+        lambda: _changed(operator, "Diagnostics/GATEWAY_PID", pid), 10.0, "a new gateway pid"
+    )
+    assert new_pid != pid
+    assert await operator.value("Diagnostics/SCAN_COUNT") >= scans_before + 20
+
+
+async def _changed(op: Operator, path: str, old: Any) -> Any:
+    v = await op.value(path)
+    return v if v not in (old, 0) else None
