@@ -58,7 +58,9 @@ class PlantLink(Strict):
 
     endpoint: str = Field(pattern=r"^opc\.tcp://")
     namespace_uri: str = PLANT_NAMESPACE
-    timeout_s: PositiveS | None = Field(None, description="per request; default half the wall-clock scan period")
+    timeout_s: PositiveS | None = Field(
+        None, description="per request; default half the wall-clock scan period"
+    )
     failures_before_down: int = Field(3, ge=1, description="consecutive timeouts that count as a lost link")
     reconnect_min_s: PositiveS = 0.2
     reconnect_max_s: PositiveS = 5.0

@@ -103,7 +103,7 @@ def test_scans_at_the_period_on_absolute_deadlines() -> None:
 
 def test_missed_cycles_are_skipped_not_caught_up() -> None:
     """A scan that takes 2.5 periods misses cycles: they are counted and the next scan is on the grid."""
-    _, _, clock, plant, engine, _ = setup()
+    _, _, clock, _, engine, _ = setup()
     start = clock.t
     clock.work[3] = 2.5
     run(engine, 6)
