@@ -13,7 +13,8 @@ with ȳ the 3-sample moving average of the measured PV, so that measurement nois
 overshoot.
 
 **Stability criterion.** A run is *stable* when (1) the PV stays bounded — |r − ȳ| never exceeds
-3·max|Δr| after the first change — and (2) the error decays in the last setpoint interval: over
+3·max|Δr| after the first change — and (2) the error decays in the last setpoint interval (a NaN
+sample, i.e. a Bad PV, is left out; an infinite one fails): over
 that interval's final quarter, max|r − ȳ| is below 5 % of its |Δr| plus four standard deviations of
 the measurement noise, or below 0.8 times its maximum over the interval's second quarter (a slow
 but decaying oscillation, such as plain DMC on sim_d with ρ = 0.998, is stable). A growing or
@@ -105,10 +106,11 @@ def is_stable(trend: dict[str, FloatArray], noise_std: float = 0.0) -> bool:
     r = trend["sp"]
     ks = change_indices(target)
     if not ks:
-        return bool(np.all(np.isfinite(ybar)))
+        return not bool(np.any(np.isinf(ybar)))
     big = max(abs(float(target[k] - target[k - 1])) for k in ks)
     err = np.abs(r[ks[0] :] - ybar[ks[0] :])
-    if not np.all(np.isfinite(err)) or float(np.max(err)) > 3.0 * big:
+    # A NaN is a missing (Bad) sample, not a verdict; an infinite PV is a runaway.
+    if np.any(np.isinf(err)) or np.all(np.isnan(err)) or float(np.nanmax(err)) > 3.0 * big:
         return False
     last = ks[-1]
     dr = abs(float(target[last] - target[last - 1]))
@@ -116,8 +118,10 @@ def is_stable(trend: dict[str, FloatArray], noise_std: float = 0.0) -> bool:
     q = len(seg) // 4
     if q == 0:
         return False
-    tail = float(np.max(seg[3 * q :]))
-    early = float(np.max(seg[q : 2 * q]))
+    if np.all(np.isnan(seg[3 * q :])) or np.all(np.isnan(seg[q : 2 * q])):
+        return False
+    tail = float(np.nanmax(seg[3 * q :]))
+    early = float(np.nanmax(seg[q : 2 * q]))
     return tail <= STABLE_BAND * dr + 4.0 * noise_std or tail <= DECAY_RATIO * early
 
 

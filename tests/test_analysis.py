@@ -174,12 +174,14 @@ def test_noise_allowance(noise_std: float, stable: bool) -> None:
     assert analysis.is_stable(trend_of(sp, sp + ripple), noise_std) is stable
 
 
-def test_no_setpoint_change_is_stable_when_finite() -> None:
-    """Without a setpoint change a finite trend is stable and a non-finite one is not."""
+def test_no_setpoint_change_is_stable_unless_it_runs_away() -> None:
+    """Without a setpoint change a trend is stable; a NaN (Bad) sample is left out, an infinite PV is not."""
     sp = np.zeros(100)
     assert analysis.is_stable(trend_of(sp, np.zeros(100))) is True
     pv = np.zeros(100)
     pv[50] = math.nan
+    assert analysis.is_stable(trend_of(sp, pv)) is True
+    pv[60] = math.inf
     assert analysis.is_stable(trend_of(sp, pv)) is False
 
 
