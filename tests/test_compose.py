@@ -1,0 +1,101 @@
+"""docker-compose.yml, run without Docker: each service's exact command and environment as a local
+process on loopback. The only changes are the ones a container network makes for free: service
+names and 0.0.0.0 become 127.0.0.1, and the published ports become free local ones."""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+from pathlib import Path
+from typing import Any
+
+import yaml
+from asyncua import Client, ua
+
+from configs.live import CONTROLLER_NAMESPACE
+from runtime.procs import ROOT, free_port, spawn
+
+COMPOSE = ROOT / "docker-compose.yml"
+
+
+def services() -> dict[str, Any]:
+    data = yaml.safe_load(COMPOSE.read_text())
+    result: dict[str, Any] = data["services"]
+    return result
+
+
+def localise(argv: list[str], ports: dict[str, int], names: list[str]) -> list[str]:
+    out = []
+    for arg in argv:
+        for name in [*names, "0.0.0.0"]:
+            arg = arg.replace(f"//{name}:", "//127.0.0.1:")
+        for old, new in ports.items():
+            arg = arg.replace(f":{old}/", f":{new}/")
+            if arg == old:
+                arg = str(new)
+        out.append(arg)
+    return out
+
+
+def test_compose_services_are_the_plant_and_the_controller() -> None:
+    """Two services, configs mounted from ./configs, the controller waiting for a healthy plant."""
+    svc = services()
+    assert set(svc) == {"plant", "controller"}
+    for s in svc.values():
+        assert "./configs:/app/configs:ro" in s["volumes"]
+        assert s["restart"] == "unless-stopped"
+        assert s["healthcheck"]["test"][:3] == ["CMD", "softdcs", "health"]
+        assert s["environment"]["SOFTDCS_LOG_FORMAT"] == "json"
+    assert svc["controller"]["depends_on"]["plant"]["condition"] == "service_healthy"
+    assert "opc.tcp://plant:4841/plant/" in svc["controller"]["command"]
+
+
+def test_compose_commands_run_and_the_controller_reaches_the_plant() -> None:
+    """Launch both services' commands locally; the controller's gateway shows the plant link up."""
+    svc = services()
+    ports = {"4841": free_port(), "4840": free_port(), "4850": free_port()}
+    names = list(svc)
+    exe = [sys.executable, "-m", "runtime.cli"]
+    children = []
+    try:
+        for name in ("plant", "controller"):
+            s = svc[name]
+            env = {k: str(v) for k, v in s.get("environment", {}).items()}
+            argv = localise([str(a) for a in s["command"]], ports, names)
+            child = spawn(name, [*exe, *argv], env=env, cwd=ROOT)
+            children.append(child)
+            child.wait_for("plant_ready" if name == "plant" else "gateway_ready", 40.0)
+            child.drain()
+        health = localise(svc["controller"]["healthcheck"]["test"][2:], ports, names)
+        gateway_url = health[1]
+        assert asyncio.run(_plant_link(gateway_url)) is True
+        # The compose healthcheck command itself says healthy (exit 0).
+        proc = spawn("health", [*exe, *health], cwd=ROOT)
+        assert proc.proc.wait(30) == 0
+    finally:
+        for c in reversed(children):
+            c.stop()
+
+
+async def _plant_link(url: str) -> bool:
+    client = Client(url, timeout=5.0)
+    await client.connect()
+    try:
+        ns = await client.get_namespace_index(CONTROLLER_NAMESPACE)
+        node = client.get_node(ua.NodeId.from_string(f"ns={ns};s=CTRL1.Diagnostics.PLANT_LINK"))
+        deadline = asyncio.get_running_loop().time() + 10.0
+        while asyncio.get_running_loop().time() < deadline:
+            if await node.read_value() is True:
+                return True
+            await asyncio.sleep(0.05)  # poll until the engine's first scan with the link up
+        return False
+    finally:
+        await client.disconnect()
+
+
+def test_dockerfile_installs_the_project() -> None:
+    """The image installs the package and runs softdcs as a non-root user."""
+    text = (Path(ROOT) / "Dockerfile").read_text()
+    assert "pip install --no-cache-dir ." in text
+    assert 'ENTRYPOINT ["softdcs"]' in text
+    assert "USER softdcs" in text
