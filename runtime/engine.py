@@ -30,8 +30,8 @@ import math
 import os
 import sys
 import time
-from collections.abc import Mapping
-from contextlib import AsyncExitStack
+from collections.abc import Callable, Mapping
+from contextlib import AbstractAsyncContextManager, AsyncExitStack
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -53,6 +53,7 @@ from runtime.tags import BAD_NODE_ID_UNKNOWN, MethodInfo, TagInfo, TagTable
 log = structlog.get_logger()
 
 WINDOW = 1000
+STATS_EVERY = 100  # scans between scan_stats log events
 HIGH_WATER = 1 << 20  # bytes queued to a slow gateway before scans are skipped for it
 
 
@@ -523,6 +524,10 @@ class ScanEngine:
                 self._path[ch + "_path"] = (math.nan, code)
             stats.io_time.append(t_io + (clock.now() - t_exec_start))
             stats.scans += 1
+            if stats.scans == 1:
+                log.info("first_scan", lateness_ms=round(stats.lateness[-1] * 1e3, 3))
+            elif stats.scans % STATS_EVERY == 0:
+                self._log_stats()
             self._log_changes()
             self.publish(stats.scans, stats.last_scan_unix)
             stats.exec_time.append(clock.now() - start)
@@ -539,6 +544,28 @@ class ScanEngine:
             else:
                 stats.consecutive_overruns = 0
             await clock.sleep_until(deadline)
+
+    def _log_stats(self) -> None:
+        """One line per STATS_EVERY scans: the figures of those scans (benchmarks read these)."""
+        s = self.stats
+        n = STATS_EVERY
+
+        def recent(d: collections.deque[float]) -> np.ndarray:
+            return np.fromiter(list(d)[-n:], float) * 1e3
+
+        late, ex, io = recent(s.lateness), recent(s.exec_time), recent(s.io_time)
+        log.info(
+            "scan_stats",
+            scans=s.scans,
+            overruns=s.overruns,
+            lateness_p50_ms=round(float(np.percentile(late, 50)), 3),
+            lateness_p99_ms=round(float(np.percentile(late, 99)), 3),
+            lateness_max_ms=round(float(late.max()), 3),
+            exec_p50_ms=round(float(np.percentile(ex, 50)), 3),
+            exec_p99_ms=round(float(np.percentile(ex, 99)), 3),
+            io_p50_ms=round(float(np.percentile(io, 50)), 3),
+            io_p99_ms=round(float(np.percentile(io, 99)), 3),
+        )
 
     def _trip_watchdog(self) -> None:
         self.stats.watchdog_trips += 1
@@ -659,8 +686,24 @@ def gateway_argv(cfg: ControllerConfig, engine_port: int) -> list[str]:
     ]
 
 
-async def serve(cfg: ControllerConfig, base_dir: Path, stop: asyncio.Event) -> None:
-    """Run one controller node until ``stop``: plant link, graph, gateway link, gateway, scans."""
+GatewayRunner = Callable[[ControllerConfig, int], "AbstractAsyncContextManager[Any]"]
+
+
+def supervised_gateway(cfg: ControllerConfig, engine_port: int) -> GatewaySupervisor:
+    """The gateway in its own process, restarted when it dies (the only production choice)."""
+    return GatewaySupervisor(
+        gateway_argv(cfg, engine_port), cfg.gateway.restart_min_s, cfg.gateway.restart_max_s
+    )
+
+
+async def serve(
+    cfg: ControllerConfig, base_dir: Path, stop: asyncio.Event, gateway: GatewayRunner = supervised_gateway
+) -> None:
+    """Run one controller node until ``stop``: plant link, graph, gateway link, gateway, scans.
+
+    ``gateway`` starts the OPC UA gateway given the engine's link port; the benchmark passes one
+    that runs it inside this event loop, the configuration ARCHITECTURE.md §1 measured and rejected.
+    """
     t0 = time.monotonic()
     log.info(
         "startup",
@@ -695,11 +738,7 @@ async def serve(cfg: ControllerConfig, base_dir: Path, stop: asyncio.Event) -> N
         engine = ScanEngine(cfg, ex, io, link.publish)
         engine_ref.append(engine)
         if cfg.gateway.enable:
-            await stack.enter_async_context(
-                GatewaySupervisor(
-                    gateway_argv(cfg, link.port), cfg.gateway.restart_min_s, cfg.gateway.restart_max_s
-                )
-            )
+            await stack.enter_async_context(gateway(cfg, link.port))
         log.info(
             "engine_ready",
             startup_s=round(time.monotonic() - t0, 3),
