@@ -90,38 +90,28 @@ def validate(model: type[M], data: dict[str, Any], path: Path, context: dict[str
 
 
 def load_scenario(path: str | Path) -> ScenarioConfig:
-    """A scenario file; relative paths inside it are relative to the file."""
-    p = Path(path)
-    data = read_yaml(p)
-    ts = data.get("scan_period_s", 1.0)
-    context = {
-        "base_dir": p.resolve().parent,
-        "scan_period_s": ts if isinstance(ts, int | float) and ts > 0 else 1.0,
-    }
-    return validate(ScenarioConfig, data, p, context)
+    """A scenario file (``softdcs sim``); relative paths inside it are relative to the file."""
+    return _load(ScenarioConfig, Path(path), None)
 
 
 def load_controller(path: str | Path, overrides: dict[str, Any] | None = None) -> ControllerConfig:
     """A controller file (``softdcs run``); ``overrides`` are dotted paths set before validation."""
-    p = Path(path)
-    data = read_yaml(p)
-    for dotted, value in (overrides or {}).items():
-        _set_dotted(data, dotted, value)
-    ts = data.get("scan_period_s", 1.0)
-    context = {
-        "base_dir": p.resolve().parent,
-        "scan_period_s": ts if isinstance(ts, int | float) and ts > 0 else 1.0,
-    }
-    return validate(ControllerConfig, data, p, context)
+    return _load(ControllerConfig, Path(path), overrides)
 
 
 def load_plant_server(path: str | Path, overrides: dict[str, Any] | None = None) -> PlantServerConfig:
     """A plant simulator file (``softdcs plant``)."""
-    p = Path(path)
+    return _load(PlantServerConfig, Path(path), overrides)
+
+
+def _load(model: type[M], p: Path, overrides: dict[str, Any] | None) -> M:
     data = read_yaml(p)
     for dotted, value in (overrides or {}).items():
         _set_dotted(data, dotted, value)
-    return validate(PlantServerConfig, data, p, {"base_dir": p.resolve().parent})
+    # Models that build step responses need the scan period before they are validated.
+    ts = data.get("scan_period_s", 1.0)
+    ts = ts if isinstance(ts, int | float) and ts > 0 else 1.0
+    return validate(model, data, p, {"base_dir": p.resolve().parent, "scan_period_s": ts})
 
 
 def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:

@@ -45,10 +45,11 @@ from configs.live import ControllerConfig, LiveLoop, PlantLink
 from runtime import ipc
 from runtime.executor import Command, Executor
 from runtime.graph import compile_graph
+from runtime.ipc import TagInfo
 from runtime.logs import digest
 from runtime.loop import build_loop, merge, tag_ref
 from runtime.qp import daqp_solver
-from runtime.tags import BAD_NODE_ID_UNKNOWN, MethodInfo, TagInfo, TagTable
+from runtime.tags import BAD_NODE_ID_UNKNOWN, MethodInfo, TagTable
 
 log = structlog.get_logger()
 

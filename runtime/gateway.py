@@ -54,7 +54,7 @@ from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from types import TracebackType
-from typing import Any, Literal, cast, get_args
+from typing import Any, cast
 
 import structlog
 from asyncua import Server, ua
@@ -64,9 +64,8 @@ from asyncua.server.internal_session import InternalSession
 from asyncua.server.user_managers import UserManager
 
 from runtime import ipc, logs
+from runtime.ipc import TagInfo
 from runtime.units import eu_information
-
-Kind = Literal["real", "int", "bool", "string"]
 
 DEFAULT_NAMESPACE_URI = "urn:softdcs:controller"
 RECONNECT_MIN_S = 0.2
@@ -110,39 +109,6 @@ def _node_id(identifier: str, idx: int) -> ua.NodeId:
 
 
 @dataclass(frozen=True)
-class TagSpec:
-    """A tag as the engine announces it in ``hello`` — the JSON form of ``runtime.tags.TagInfo``.
-
-    Parsed here rather than imported: ``runtime.tags`` pulls in the engine (configs, executor,
-    scipy), about 1.1 s of imports the view process does not need and must not depend on.
-    """
-
-    id: int
-    path: str
-    kind: Kind
-    writable: bool = False
-    unit: str = ""
-    eu: tuple[float, float] | None = None
-    doc: str = ""
-
-    @classmethod
-    def from_json(cls, d: dict[str, Any]) -> TagSpec:
-        kind = d["kind"]
-        if kind not in get_args(Kind):
-            raise ValueError(f"tag {d.get('path')!r}: expected kind in {get_args(Kind)}, got {kind!r}")
-        eu = d.get("eu")
-        return cls(
-            int(d["id"]),
-            str(d["path"]),
-            cast(Kind, kind),
-            bool(d.get("writable", False)),
-            str(d.get("unit") or ""),
-            (float(eu[0]), float(eu[1])) if eu else None,
-            str(d.get("doc") or ""),
-        )
-
-
-@dataclass(frozen=True)
 class MethodSpec:
     """A method on a loop object, e.g. ``FIC101/ResetWeights``."""
 
@@ -155,7 +121,7 @@ class Hello:
     """The engine's ``hello``: what to publish. Checked so that every node gets a unique NodeId."""
 
     controller: str
-    tags: tuple[TagSpec, ...]
+    tags: tuple[TagInfo, ...]
     methods: tuple[MethodSpec, ...] = ()
     scan_period_s: float = 0.0
     engine_pid: int = 0
@@ -164,7 +130,7 @@ class Hello:
     def from_json(cls, msg: dict[str, Any]) -> Hello:
         hello = cls(
             str(msg["controller"]),
-            tuple(TagSpec.from_json(t) for t in msg["tags"]),
+            tuple(TagInfo.from_json(t) for t in msg["tags"]),
             tuple(MethodSpec(str(m["path"]), str(m.get("doc") or "")) for m in msg.get("methods", ())),
             float(msg.get("scan_period_s", 0.0)),
             int(msg.get("engine_pid", 0)),
@@ -172,7 +138,7 @@ class Hello:
         hello._check()
         return hello
 
-    def layout(self) -> tuple[str, tuple[TagSpec, ...], tuple[MethodSpec, ...]]:
+    def layout(self) -> tuple[str, tuple[TagInfo, ...], tuple[MethodSpec, ...]]:
         """What the address space is built from; the same layout reuses the nodes."""
         return self.controller, self.tags, self.methods
 
@@ -262,7 +228,7 @@ _KINDS: dict[str, _KindSpec] = {
 class _TagNode:
     """One published tag: its node and the last value the engine sent."""
 
-    spec: TagSpec
+    spec: TagInfo
     nodeid: ua.NodeId
     kind: _KindSpec
     source_ts: datetime

@@ -28,9 +28,57 @@ from __future__ import annotations
 
 import asyncio
 import json
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Literal, cast, get_args
 
 MAX_LINE = 16 * 1024 * 1024
+
+Kind = Literal["real", "int", "bool", "string"]
+
+
+@dataclass(frozen=True)
+class TagInfo:
+    """What the gateway needs to publish a tag; sent in ``hello`` as :meth:`to_json`.
+
+    It lives here, beside the protocol, so the gateway process needs neither the engine nor the
+    blocks to read it.
+    """
+
+    id: int
+    path: str
+    kind: Kind
+    writable: bool = False
+    unit: str = ""
+    eu: tuple[float, float] | None = None
+    doc: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "path": self.path,
+            "kind": self.kind,
+            "writable": self.writable,
+            "unit": self.unit,
+            "eu": list(self.eu) if self.eu is not None else None,
+            "doc": self.doc,
+        }
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> TagInfo:
+        """Parse and check a tag entry; ``ValueError`` on an unknown kind."""
+        kind = d["kind"]
+        if kind not in get_args(Kind):
+            raise ValueError(f"tag {d.get('path')!r}: expected kind in {get_args(Kind)}, got {kind!r}")
+        eu = d.get("eu")
+        return cls(
+            int(d["id"]),
+            str(d["path"]),
+            cast(Kind, kind),
+            bool(d.get("writable", False)),
+            str(d.get("unit") or ""),
+            (float(eu[0]), float(eu[1])) if eu else None,
+            str(d.get("doc") or ""),
+        )
 
 
 def encode(msg: dict[str, Any]) -> bytes:

@@ -14,16 +14,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 from asyncua.ua.status_codes import StatusCodes
 
 from blocks import modes, status
 from configs.live import LiveLoop
 from runtime.executor import Command, Executor
+from runtime.ipc import Kind, TagInfo
 from runtime.loop import tag_ref
-
-Kind = Literal["real", "int", "bool", "string"]
 
 GOOD = 0
 BAD_OUT_OF_RANGE = int(StatusCodes.BadOutOfRange)
@@ -34,43 +33,6 @@ BAD_NODE_ID_UNKNOWN = int(StatusCodes.BadNodeIdUnknown)
 BAD_NO_COMMUNICATION = int(StatusCodes.BadNoCommunication)
 
 PERMITTED_MODES = (modes.OOS, modes.MAN, modes.AUTO)
-
-
-@dataclass(frozen=True)
-class TagInfo:
-    """What the gateway needs to publish a tag (sent to it as JSON)."""
-
-    id: int
-    path: str
-    kind: Kind
-    writable: bool = False
-    unit: str = ""
-    eu: tuple[float, float] | None = None
-    doc: str = ""
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "id": self.id,
-            "path": self.path,
-            "kind": self.kind,
-            "writable": self.writable,
-            "unit": self.unit,
-            "eu": list(self.eu) if self.eu is not None else None,
-            "doc": self.doc,
-        }
-
-    @classmethod
-    def from_json(cls, d: dict[str, Any]) -> TagInfo:
-        eu = d.get("eu")
-        return cls(
-            int(d["id"]),
-            str(d["path"]),
-            d["kind"],
-            bool(d["writable"]),
-            str(d.get("unit", "")),
-            (float(eu[0]), float(eu[1])) if eu else None,
-            str(d.get("doc", "")),
-        )
 
 
 Reader = Callable[[Executor], tuple[Any, int]]

@@ -26,13 +26,12 @@ def services() -> dict[str, Any]:
 
 def localise(argv: list[str], ports: dict[str, int], names: list[str]) -> list[str]:
     out = []
-    for arg in argv:
+    for original in argv:
+        arg = original
         for name in [*names, "0.0.0.0"]:
             arg = arg.replace(f"//{name}:", "//127.0.0.1:")
         for old, new in ports.items():
-            arg = arg.replace(f":{old}/", f":{new}/")
-            if arg == old:
-                arg = str(new)
+            arg = str(new) if arg == old else arg.replace(f":{old}/", f":{new}/")
         out.append(arg)
     return out
 

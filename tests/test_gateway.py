@@ -27,7 +27,8 @@ import pytest_asyncio
 from asyncua import Client, Node, ua
 
 from runtime import ipc
-from runtime.gateway import Hello, TagSpec
+from runtime.gateway import Hello
+from runtime.ipc import TagInfo as TagSpec
 from runtime.tags import TagInfo
 
 module_loop = pytest.mark.asyncio(loop_scope="module")  # one gateway process serves these tests
