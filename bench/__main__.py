@@ -1,4 +1,4 @@
-"""``python -m bench``: run every benchmark and print one compact report.
+"""``python -m bench [--only {closed_loop,qp,live}]``: run the benchmarks and print one compact report.
 
 The header names the machine, so figures from different runs can be told apart. Goals print PASS or
 MISS and never change the exit status; an exception (a crash, or a benchmark's own sanity check
@@ -7,6 +7,7 @@ failing) propagates and exits non-zero.
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 import sys
@@ -14,10 +15,14 @@ import time
 from collections.abc import Callable
 from importlib.metadata import PackageNotFoundError, version
 
-from bench import closed_loop, qp
+from bench import closed_loop, live, qp
 from bench.timing import Section
 
-BENCHMARKS: tuple[Callable[[], Section], ...] = (closed_loop.run, qp.run)
+BENCHMARKS: dict[str, Callable[[], Section]] = {
+    "closed_loop": closed_loop.run,
+    "qp": qp.run,
+    "live": live.run,
+}
 
 
 def _version(dist: str) -> str:
@@ -39,13 +44,17 @@ def header() -> list[str]:
     ]
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench", description="softdcs benchmarks")
+    p.add_argument("--only", choices=tuple(BENCHMARKS), help="run just this benchmark")
+    args = p.parse_args(argv)
+    selected = [BENCHMARKS[args.only]] if args.only else list(BENCHMARKS.values())
     t0 = time.perf_counter_ns()
     out = sys.stdout
     for line in header():
         out.write(line + "\n")
     goals = []
-    for bench in BENCHMARKS:
+    for bench in selected:
         sec = bench()
         out.write(f"\n== {sec.title}\n")
         for line in sec.lines:

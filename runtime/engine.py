@@ -26,6 +26,7 @@ import asyncio
 import collections
 import contextlib
 import dataclasses
+import gc
 import math
 import os
 import sys
@@ -69,16 +70,27 @@ class Clock(Protocol):
     async def sleep_until(self, t: float) -> None: ...
 
 
+SPIN_S = 0.0015
+
+
 class MonotonicClock:
-    """The live clock: ``time.monotonic`` and ``asyncio.sleep``."""
+    """The live clock: ``time.monotonic``; sleeps to just before the deadline, then spins.
+
+    asyncio's timers round up to whole milliseconds and a woken process waits for the next
+    scheduler tick, which alone makes a scan ~1 ms late on average. The last ``SPIN_S`` are spent
+    on the monotonic clock instead (≈1.5 % of a core at a 100 ms period), holding the event loop
+    only that long.
+    """
 
     def now(self) -> float:
         return time.monotonic()
 
     async def sleep_until(self, t: float) -> None:
         delay = t - time.monotonic()
-        if delay > 0.0:
-            await asyncio.sleep(delay)
+        if delay > SPIN_S:
+            await asyncio.sleep(delay - SPIN_S)
+        while time.monotonic() < t:
+            pass
 
 
 # --- plant I/O ----------------------------------------------------------------------------------
@@ -740,6 +752,10 @@ async def serve(
         engine_ref.append(engine)
         if cfg.gateway.enable:
             await stack.enter_async_context(gateway(cfg, link.port))
+        # What exists now lives as long as the engine: keep it out of the collector's full passes
+        # (measured 56–109 ms for ~134k objects, a sure overrun) — collections stay short.
+        gc.collect()
+        gc.freeze()
         log.info(
             "engine_ready",
             startup_s=round(time.monotonic() - t0, 3),

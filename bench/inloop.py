@@ -1,0 +1,73 @@
+"""The rejected configuration, for the live benchmark's baseline: the OPC UA gateway inside the scan
+engine's event loop (ARCHITECTURE.md §1).
+
+``python -m bench.inloop CONFIG [--plant-endpoint URL] [--gateway-endpoint URL] [--engine-port N]``
+runs :func:`runtime.engine.serve` exactly as ``softdcs run`` does, except that the ``gateway``
+factory is :func:`in_loop`: the same :class:`runtime.gateway.Gateway` as the gateway process, started
+as a task of this loop and connected to the engine over the same loopback link. Everything else —
+config, plant link, scan engine, logging (JSON lines, so ``gateway_ready``, ``first_scan`` and
+``scan_stats`` appear on stdout as they do for ``softdcs run``) — is unchanged. SIGINT/SIGTERM stop it.
+Not for production: operator traffic then shares the loop that runs the scans.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import signal
+import sys
+from collections.abc import AsyncIterator, Sequence
+from pathlib import Path
+
+from configs.live import ControllerConfig
+from configs.load import load_controller
+from runtime import logs
+from runtime.engine import serve
+from runtime.errors import ConfigError
+from runtime.gateway import Gateway
+from runtime.run import overrides
+
+
+@contextlib.asynccontextmanager
+async def in_loop(cfg: ControllerConfig, engine_port: int) -> AsyncIterator[Gateway]:
+    """The gateway as a task in the running loop; cancelled (and its server stopped) on exit."""
+    async with Gateway(engine=(cfg.gateway.engine_host, engine_port), endpoint=cfg.gateway.endpoint) as gw:
+        task = asyncio.create_task(gw.run(), name="gateway-in-loop")
+        try:
+            yield gw
+        finally:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+
+
+async def _main(cfg: ControllerConfig, base_dir: Path) -> None:
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    await serve(cfg, base_dir, stop, gateway=in_loop)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.inloop", description=__doc__.splitlines()[0])
+    p.add_argument("config", help="controller YAML file")
+    p.add_argument("--plant-endpoint", help="override plant.endpoint")
+    p.add_argument("--gateway-endpoint", help="override gateway.endpoint")
+    p.add_argument("--engine-port", type=int, help="override gateway.engine_port (0 = any free port)")
+    p.add_argument("--time-scale", type=float, help="override time_scale")
+    args = p.parse_args(argv)
+    args.no_gateway = False
+    logs.configure(json_lines=True)
+    try:
+        cfg = load_controller(args.config, overrides(args))
+    except ConfigError as exc:
+        print(f"bench.inloop: configuration error\n{exc}", file=sys.stderr)
+        return 2
+    asyncio.run(_main(cfg, Path(args.config).resolve().parent))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
