@@ -82,16 +82,6 @@ class Block(Protocol[S]):
     def step(self, state: S, inputs: Inputs) -> tuple[Outputs, S]: ...
 
 
-def port_table(ports: tuple[Port, ...]) -> dict[str, Port]:
-    """Ports by name; raises ``ValueError`` on duplicate names (a bug in a block definition)."""
-    table: dict[str, Port] = {}
-    for p in ports:
-        if p.name in table:
-            raise ValueError(f"duplicate port name {p.name!r}")
-        table[p.name] = p
-    return table
-
-
 def defaults(ports: tuple[Port, ...]) -> dict[str, Any]:
     """Default value of each input port, for unconnected inputs and for tests."""
     return {p.name: p.default for p in ports}

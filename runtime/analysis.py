@@ -25,7 +25,6 @@ matrix (ρ < 1), which the tests use as an independent check.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -201,7 +200,3 @@ def summary_run(
         "final_state": result_final.get("adapt_state_name", ""),
     }
 
-
-def finite(x: float) -> float | None:
-    """JSON-safe number."""
-    return x if math.isfinite(x) else None

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from blocks import modes, status
+from blocks import status
 from blocks.peak_detector import EV_FIRST_PEAK, EV_ONSETS, EV_SECOND_PEAK, EV_SP_CHANGE
 from blocks.step_model import FloatArray
 from blocks.weight_updater import ROLLED_BACK
@@ -206,7 +206,3 @@ def _events(
     events.sort(key=lambda e: e["t_s"])
     return events, updates
 
-
-def mode_name(code: float) -> str:
-    """Mode code in a trend to its name."""
-    return modes.name(int(code)) if math.isfinite(code) else "?"
