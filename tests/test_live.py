@@ -9,6 +9,7 @@ import os
 import signal
 import sys
 import time
+from collections import Counter
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,10 @@ from runtime.procs import ROOT, Child, free_port, spawn
 
 LIVE = ROOT / "configs" / "live"
 EXE = [sys.executable, "-m", "runtime.cli"]
-SCALE = 20.0  # 1 s scans every 50 ms of wall-clock time
+# 1 s scans every 100 ms of wall-clock time. At 20x (50 ms scans, 25 ms plant timeout) a shared
+# 2-core machine with one other busy process made a plant read time out every few seconds, and each
+# timed-out read correctly abandons the transient being learnt.
+SCALE = 10.0
 BAD_OUT_OF_RANGE = ua.StatusCodes.BadOutOfRange
 BAD_TYPE_MISMATCH = ua.StatusCodes.BadTypeMismatch
 BAD_NOT_WRITABLE = ua.StatusCodes.BadNotWritable
@@ -77,6 +81,15 @@ class Node:
         for c in (self.ctrl, self.plant):
             if c is not None:
                 c.stop()
+        # Shown by pytest when a test fails: what the controller saw, event by event.
+        if self.ctrl is not None:
+            counts = Counter(str(r.get("event")) for r in self.ctrl.lines)
+            print("controller events:", dict(counts))
+            for r in self.ctrl.lines:
+                if r.get("level") in ("warning", "error") or r.get("event") in (
+                    "weight_update", "mode_change", "adaptation"
+                ):
+                    print(r)
 
 
 @pytest.fixture
@@ -107,7 +120,7 @@ async def until(pred: Callable[[], Awaitable[Any]], timeout_s: float, what: str)
         got = await pred()
         if got:
             return got
-        await asyncio.sleep(0.02)  # the controller scans every 50 ms; poll faster than that
+        await asyncio.sleep(0.02)  # the controller scans every 100 ms; poll faster than that
     pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
 
 
@@ -139,9 +152,19 @@ class Operator:
 async def operator(node: Node) -> AsyncIterator[Operator]:
     client, ns = await connect(node.gateway_url, CONTROLLER_NAMESPACE)
     try:
-        yield Operator(client, ns)
+        op = Operator(client, ns)
+        # The engine scans from the start whether or not the plant link is up yet (on a loaded
+        # machine it may take longer than the engine's 1 s start-up wait): begin each test from a
+        # live loop, a good PV in AUTO.
+        await until(lambda: _live(op), 30.0, "a good PV and AUTO")
+        yield op
     finally:
         await client.disconnect()
+
+
+async def _live(op: Operator) -> bool:
+    pv = await op.read("FIC101/PV")
+    return bool(pv.StatusCode.is_good() and await _is_auto(op))
 
 
 def double(x: float) -> ua.Variant:
@@ -154,8 +177,7 @@ async def test_sp_write_and_pv_follows(operator: Operator) -> None:
     await until(lambda: _near(operator, "FIC101/SP", 1.0, 1e-9), 5.0, "SP to come back from the engine")
 
     async def settled() -> bool:
-        pv = await operator.value("FIC101/PV")
-        return abs(pv - 1.0) < 0.05 and await operator.value("FIC101/MODE_BLK/ACTUAL") == modes.AUTO
+        return await _near(operator, "FIC101/PV", 1.0, 0.05) and await _is_auto(operator)
 
     await until(settled, 60.0, "PV to reach the setpoint")
     dv = await operator.read("FIC101/PV")
@@ -164,7 +186,9 @@ async def test_sp_write_and_pv_follows(operator: Operator) -> None:
 
 
 async def _near(op: Operator, path: str, target: float, tol: float) -> bool:
-    return abs(await op.value(path) - target) <= tol
+    # A Bad value (e.g. one plant read that timed out on a loaded machine) is served as null.
+    v = await op.value(path)
+    return isinstance(v, float) and abs(v - target) <= tol
 
 
 async def test_weights_adapt_as_tags_after_setpoint_changes(operator: Operator) -> None:
@@ -236,7 +260,7 @@ async def test_plant_killed_then_restarted(node: Node, operator: Operator) -> No
     settled_since: list[float] = []
 
     async def settled() -> bool:
-        # Near the setpoint for 2 s of wall-clock time (40 scans), not merely passing through it.
+        # Near the setpoint for 2 s of wall-clock time (20 scans), not merely passing through it.
         if not await _near(operator, "FIC101/PV", 0.5, 0.03):
             settled_since.clear()
             return False
@@ -252,16 +276,25 @@ async def test_plant_killed_then_restarted(node: Node, operator: Operator) -> No
     async def pv_bad() -> bool:
         return bool((await operator.read("FIC101/PV")).StatusCode.is_bad())
 
-    # One scan (50 ms) plus the timeout (25 ms), plus a gateway publish: well inside 2 s.
+    # One scan (100 ms) plus the timeout (50 ms), plus a gateway publish: well inside 2 s.
     await until(pv_bad, 2.0, "PV to go Bad")
     assert await operator.value("FIC101/MODE_BLK/ACTUAL") in (modes.IMAN, modes.MAN)
-    assert await operator.value("FIC101/OUT") == out_before
+    # Held: unchanged over the following scans, and where the settled loop had it (the noisy
+    # plant moves OUT a little each scan, so a scan may fall between the reading and the kill).
+    out_held = await operator.value("FIC101/OUT")
+    assert abs(out_held - out_before) < 0.05
+    scans = await operator.value("Diagnostics/SCAN_COUNT")
+    await until(
+        lambda: _at_least(operator, "Diagnostics/SCAN_COUNT", scans + 10), 10.0, "ten more scans"
+    )
+    assert await operator.value("FIC101/OUT") == out_held
+    assert (await operator.read("FIC101/PV")).StatusCode.is_bad()
     assert await operator.value("Diagnostics/PLANT_LINK") is False
 
-    node.start_plant(u0=out_before)
+    node.start_plant(u0=out_held)
     await until(lambda: _is_auto(operator), 20.0, "AUTO after the plant came back")
     assert await operator.value("Diagnostics/PLANT_RECONNECTS") >= 1
-    assert abs(await operator.value("FIC101/OUT") - out_before) < 0.1
+    assert abs(await operator.value("FIC101/OUT") - out_held) < 0.1
     assert (await operator.read("FIC101/PV")).StatusCode.is_good()
 
 
@@ -301,6 +334,10 @@ async def test_gateway_killed_engine_keeps_scanning(node: Node, operator: Operat
     )
     assert new_pid != pid
     assert await operator.value("Diagnostics/SCAN_COUNT") >= scans_before + 20
+
+
+async def _at_least(op: Operator, path: str, n: int) -> bool:
+    return bool(await op.value(path) >= n)
 
 
 async def _changed(op: Operator, path: str, old: Any) -> Any:
