@@ -87,7 +87,9 @@ class Node:
             print("controller events:", dict(counts))
             for r in self.ctrl.lines:
                 if r.get("level") in ("warning", "error") or r.get("event") in (
-                    "weight_update", "mode_change", "adaptation"
+                    "weight_update",
+                    "mode_change",
+                    "adaptation",
                 ):
                     print(r)
 
@@ -284,9 +286,7 @@ async def test_plant_killed_then_restarted(node: Node, operator: Operator) -> No
     out_held = await operator.value("FIC101/OUT")
     assert abs(out_held - out_before) < 0.05
     scans = await operator.value("Diagnostics/SCAN_COUNT")
-    await until(
-        lambda: _at_least(operator, "Diagnostics/SCAN_COUNT", scans + 10), 10.0, "ten more scans"
-    )
+    await until(lambda: _at_least(operator, "Diagnostics/SCAN_COUNT", scans + 10), 10.0, "ten more scans")
     assert await operator.value("FIC101/OUT") == out_held
     assert (await operator.read("FIC101/PV")).StatusCode.is_bad()
     assert await operator.value("Diagnostics/PLANT_LINK") is False
