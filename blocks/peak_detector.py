@@ -75,6 +75,7 @@ from blocks import status
 from blocks.base import Inputs, Outputs, Port
 
 _NONE = -1
+_BAD_BIT = 0x80000000  # OPC UA severity Bad (blocks.status.is_bad, inlined on the hot path)
 
 EV_SP_CHANGE, EV_ONSETS, EV_FIRST_PEAK, EV_SECOND_PEAK, EV_DONE, EV_DIVERGING = 1, 2, 4, 8, 16, 32
 """Bits of the ``events`` output: one integer tells a recorder whether anything happened."""
@@ -108,6 +109,7 @@ class PeakDetectorState:
     yhat_hist: deque[float]
     sp_last: float = math.nan
     noise_var: float = 0.0
+    noise: float = 0.0
     active: bool = False
     k: int = 0
     direction: int = 1
@@ -237,11 +239,13 @@ class PeakDetector:
         return PeakDetectorState(y_hist=deque(maxlen=n1), yhat_hist=deque(maxlen=n1))
 
     def step(self, state: PeakDetectorState, inputs: Inputs) -> tuple[Outputs, PeakDetectorState]:
+        # The hot path of the AWO layer: every scan of every loop. Locals instead of repeated
+        # attribute reads, and the peak search only while a track can still change.
         st = state
         y = float(inputs["y"])
         yhat = float(inputs["yhat"])
         sp = float(inputs["sp"])
-        y_ok = not status.is_bad(int(inputs["y_status"])) and math.isfinite(y) and math.isfinite(yhat)
+        y_ok = not (int(inputs["y_status"]) & _BAD_BIT) and math.isfinite(y) and math.isfinite(yhat)
         yh, yhh = st.y_hist, st.yhat_hist
         if y_ok:
             yh.append(y)
@@ -249,34 +253,39 @@ class PeakDetector:
         else:
             yh.clear()
             yhh.clear()
-        have = len(yh) == self.smooth_n + 1
+        n_avg = self.smooth_n
+        have = len(yh) == n_avg + 1
         if have:
-            yp_raw = (yh[-1] - yh[0]) * self._deriv_scale
-            yhatp_raw = (yhh[-1] - yhh[0]) * self._deriv_scale
-            y_bar = (sum(yh) - yh[0]) / self.smooth_n
+            scale = self._deriv_scale
+            y_last = yh[-1]
+            yp_raw = (y_last - yh[0]) * scale
+            yhatp_raw = (yhh[-1] - yhh[0]) * scale
+            y_bar = (sum(yh) - yh[0]) / n_avg
+            if not st.active:
+                # Robust EWMA: outliers (a disturbance step, a late tail) do not inflate the estimate.
+                sq = yp_raw * yp_raw
+                nv = st.noise_var
+                if nv == 0.0:
+                    st.noise_var = sq
+                    st.noise = math.sqrt(sq)
+                elif sq < 16.0 * nv:
+                    nv += self.noise_alpha * (sq - nv)
+                    st.noise_var = nv
+                    st.noise = math.sqrt(nv)
         else:
             yp_raw = yhatp_raw = math.nan
             y_bar = y
+        noise = st.noise
 
-        done = False
-        complete = False
+        events = 0
+        done = complete = False
         done_metrics = (0, 0.0, 0.0)
-        if not st.active and have:
-            # Robust EWMA: outliers (a disturbance step, a late tail) do not inflate the estimate.
-            sq = yp_raw * yp_raw
-            nv = st.noise_var
-            if nv == 0.0:
-                st.noise_var = sq
-            elif sq < 16.0 * nv:
-                st.noise_var = nv + self.noise_alpha * (sq - nv)
-        noise = math.sqrt(st.noise_var)
-
-        sp_change = (
-            math.isfinite(sp) and math.isfinite(st.sp_last) and abs(sp - st.sp_last) > self.sp_change_min
-        )
+        sp_last = st.sp_last
+        sp_change = math.isfinite(sp) and math.isfinite(sp_last) and abs(sp - sp_last) > self.sp_change_min
         if sp_change:
+            events = EV_SP_CHANGE
             if st.active:
-                done, complete = True, False
+                done = True
                 done_metrics = (st.direction, st.overshoot, st.iae)
             self._start(st, sp, y_ok, noise)
         if math.isfinite(sp):
@@ -286,49 +295,54 @@ class PeakDetector:
         yp = sgn * yp_raw
         yhatp = sgn * yhatp_raw
         onsets = first_peak = second_peak = False
+        ty, tyhat = st.ty, st.tyhat
         if st.active:
-            st.k += 1
-            k = st.k
-            st.valid = st.valid and y_ok
-            if have and st.valid:
-                self._track(st.ty, yp, k, st)
-                self._track(st.tyhat, yhatp, k, st)
+            st.k = k = st.k + 1
+            valid = st.valid = st.valid and y_ok
+            if have and valid:
+                sn = self._second_n
+                if ty.phase < 2 or (ty.phase == 2 and k <= sn):
+                    self._track(ty, yp, k, st)
+                if tyhat.phase < 2 or (tyhat.phase == 2 and k <= sn):
+                    self._track(tyhat, yhatp, k, st)
             if y_ok:
-                e_rel = sgn * (y_bar - st.r) / st.dr
+                dr = st.dr
+                err = st.r - y_bar
+                e_rel = sgn * -err / dr
                 st.overshoot = max(st.overshoot, e_rel)
-                st.iae += abs(st.r - y_bar) * self.ts_s / st.dr
-            if st.valid:
-                ty, tyhat = st.ty, st.tyhat
+                st.iae += abs(err) * self.ts_s / dr
+            if valid:
                 if not st.onsets_sent and ty.onset != _NONE and tyhat.onset != _NONE:
                     onsets = st.onsets_sent = True
                     st.n_detected = self._onset_difference(st, noise)
+                    events |= EV_ONSETS
                 if not st.first_sent and ty.phase >= 2 and tyhat.phase >= 2:
                     first_peak = st.first_sent = True
+                    events |= EV_FIRST_PEAK
                 if not st.second_sent and ty.phase >= 3 and tyhat.phase >= 3:
                     second_peak = st.second_sent = True
+                    events |= EV_SECOND_PEAK
             if k + 1 >= self.window_n:
-                done, complete = True, True
+                done = complete = True
                 done_metrics = (st.direction, st.overshoot, st.iae)
                 st.active = False
+        if done:
+            events |= EV_DONE
         diverging = False
-        if y_ok and st.dr > 0.0:
+        dr = st.dr
+        if y_ok and dr > 0.0:
             e = sgn * (st.r - y_bar)
-            band = self._half_band * st.dr
-            if (st.e_sign > 0 and e < -band) or (st.e_sign < 0 and e > band) or abs(e) > self.runaway * st.dr:
+            band = self._half_band * dr
+            e_sign = st.e_sign
+            abs_e = abs(e)
+            if (e_sign > 0 and e < -band) or (e_sign < 0 and e > band) or abs_e > self.runaway * dr:
                 diverging = self._watch_divergence(st, e)
-            elif abs(e) > st.e_amp:
-                st.e_amp = abs(e)
+                if diverging:
+                    events |= EV_DIVERGING
+            elif abs_e > st.e_amp:
+                st.e_amp = abs_e
 
-        ty, tyhat = st.ty, st.tyhat
-        direction, overshoot, iae = done_metrics if done else (st.direction, st.overshoot, st.iae)
-        events = (
-            (EV_SP_CHANGE if sp_change else 0)
-            | (EV_ONSETS if onsets else 0)
-            | (EV_FIRST_PEAK if first_peak else 0)
-            | (EV_SECOND_PEAK if second_peak else 0)
-            | (EV_DONE if done else 0)
-            | (EV_DIVERGING if diverging else 0)
-        )
+        direction, overshoot, iae = done_metrics if done else (sgn, st.overshoot, st.iae)
         out: Outputs = {
             "yp": yp,
             "yhatp": yhatp,
