@@ -19,6 +19,7 @@ import yaml
 from asyncua import Client, ua
 
 from blocks import modes
+from blocks.weight_updater import FROZEN
 from configs.live import CONTROLLER_NAMESPACE, PLANT_NAMESPACE
 from runtime.procs import ROOT, Child, free_port, spawn
 
@@ -194,14 +195,30 @@ async def _near(op: Operator, path: str, target: float, tol: float) -> bool:
 
 
 async def test_weights_adapt_as_tags_after_setpoint_changes(operator: Operator) -> None:
-    """sim_a's plant behind its mismatched model: A leaves 1 after the first setpoint change."""
+    """sim_a's plant behind its mismatched model: A leaves 1 after a setpoint change.
+
+    A plant read that times out (a loaded machine) makes that scan's PV Bad, and the running
+    transient is then rightly abandoned (ADAPT_STATE FROZEN): the operator steps the setpoint
+    again, at most three times, as the square-wave schedule of the demo would.
+    """
     assert await operator.value("FIC101/A") == 1.0
-    await operator.write([("FIC101/SP", double(1.0))])
 
-    async def adapted() -> bool:
-        return bool(await operator.value("FIC101/A") < 0.9)
+    async def adapted_or_abandoned() -> str | None:
+        if await operator.value("FIC101/A") < 0.9:
+            return "adapted"
+        if await operator.value("FIC101/ADAPT_STATE") == FROZEN:
+            return "abandoned"
+        return None
 
-    await until(adapted, 30.0, "A to change")
+    outcome = None
+    for sp in (1.0, 0.0, 1.0):
+        await until(lambda: _is_auto(operator), 10.0, "AUTO before the step")
+        await operator.write([("FIC101/SP", double(sp))])
+        await until(lambda sp=sp: _near(operator, "FIC101/SP", sp, 1e-9), 5.0, "the SP applied")
+        outcome = await until(adapted_or_abandoned, 30.0, "A to change (or the transient to end)")
+        if outcome == "adapted":
+            break
+    assert outcome == "adapted", "every transient was abandoned"
     assert 0.3 < await operator.value("FIC101/A") < 0.6  # the initial-slope ratio is 0.43
     assert await operator.value("FIC101/UPDATE_COUNT") >= 1
 
