@@ -30,12 +30,20 @@ Identifier = Field(pattern=r"^[A-Za-z][A-Za-z0-9_]*$", max_length=32)
 
 
 class LoopIo(Strict):
-    """Where a loop's PV and MV live on the plant's OPC UA server."""
+    """Where a loop's PV and MV live on the plant's OPC UA server.
 
-    pv_node: str = Field(
-        min_length=1, description="NodeId of the PV in plant.namespace_uri, e.g. 's=FIC101.PV'"
+    Scalar mode (the default) names a PV node and an MV node per loop. In array mode (the plant link
+    sets ``pv_array_node`` and ``mv_array_node``) the loop names instead its element ``index`` in the
+    plant's PV and MV arrays; which fields a mode needs is checked by :class:`ControllerConfig`.
+    """
+
+    pv_node: str | None = Field(
+        None, min_length=1, description="NodeId of the PV in plant.namespace_uri, e.g. 's=FIC101.PV'"
     )
-    mv_node: str = Field(min_length=1, description="NodeId of the MV")
+    mv_node: str | None = Field(None, min_length=1, description="NodeId of the MV")
+    index: int | None = Field(
+        None, ge=0, strict=True, description="element of the PV and MV arrays (array mode)"
+    )
     mv_range: tuple[Finite, Finite] = (0.0, 100.0)
 
     @model_validator(mode="after")
@@ -65,6 +73,28 @@ class PlantLink(Strict):
     reconnect_min_s: PositiveS = 0.2
     reconnect_max_s: PositiveS = 5.0
     lockstep_node: str | None = Field(None, description="NodeId of the plant's step counter (lockstep mode)")
+    pv_array_node: str | None = Field(
+        None, min_length=1, description="NodeId of the Double[] of every PV (array mode)"
+    )
+    mv_array_node: str | None = Field(
+        None, min_length=1, description="NodeId of the writable Double[] of every MV (array mode)"
+    )
+
+    @model_validator(mode="after")
+    def _array_pair(self) -> PlantLink:
+        pv, mv = self.pv_array_node is not None, self.mv_array_node is not None
+        if pv != mv:
+            given = "pv_array_node" if pv else "mv_array_node"
+            raise ValueError(
+                "expected pv_array_node and mv_array_node together (array mode) or neither"
+                f" (scalar mode), got only {given}"
+            )
+        return self
+
+    @property
+    def array_mode(self) -> bool:
+        """One PV array read and one MV array write per scan instead of a node per loop."""
+        return self.pv_array_node is not None
 
 
 class GatewayConfig(Strict):
@@ -99,6 +129,15 @@ class ControllerConfig(Strict):
         return v
 
     @model_validator(mode="after")
+    def _io_mode(self) -> ControllerConfig:
+        problems = (
+            _array_io_problems(self.loops) if self.plant.array_mode else _scalar_io_problems(self.loops)
+        )
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self
+
+    @model_validator(mode="after")
     def _timeout(self) -> ControllerConfig:
         wall = self.scan_period_s / self.time_scale
         if self.plant.timeout_s is not None and not self.plant.timeout_s < wall:
@@ -117,6 +156,51 @@ class ControllerConfig(Strict):
     def plant_timeout_s(self) -> float:
         """The plant I/O timeout per request: configured, or half the wall-clock period."""
         return self.plant.timeout_s if self.plant.timeout_s is not None else 0.5 * self.wall_period_s
+
+
+def _scalar_io_problems(loops: list[LiveLoop]) -> list[str]:
+    problems = []
+    for i, lp in enumerate(loops):
+        for name in ("pv_node", "mv_node"):
+            if getattr(lp.io, name) is None:
+                problems.append(
+                    f"expected loops[{i}].io.{name} (scalar mode: plant has no pv_array_node), got none"
+                )
+        if lp.io.index is not None:
+            problems.append(
+                f"expected no loops[{i}].io.index in scalar mode (array mode needs plant.pv_array_node"
+                f" and plant.mv_array_node), got {lp.io.index}"
+            )
+    return problems
+
+
+def _array_io_problems(loops: list[LiveLoop]) -> list[str]:
+    # The engine writes the whole MV array every scan, so the loops must own every element of it:
+    # indices 0 … len(loops) - 1, each once (a permutation of the plant's unit order).
+    problems = []
+    first: dict[int, int] = {}
+    n = len(loops)
+    for i, lp in enumerate(loops):
+        for name in ("pv_node", "mv_node"):
+            if getattr(lp.io, name) is not None:
+                problems.append(
+                    f"expected no loops[{i}].io.{name} in array mode (the value is element io.index"
+                    f" of plant.{name[:2]}_array_node), got {getattr(lp.io, name)!r}"
+                )
+        idx = lp.io.index
+        if idx is None:
+            problems.append(f"expected loops[{i}].io.index (array mode: an element 0..{n - 1}), got none")
+        elif idx >= n:
+            problems.append(
+                f"expected loops[{i}].io.index in 0..{n - 1} (one array element per loop), got {idx}"
+            )
+        elif idx in first:
+            problems.append(
+                f"expected loops[{i}].io.index unique, got {idx} again (already loops[{first[idx]}])"
+            )
+        else:
+            first[idx] = i
+    return problems
 
 
 class PlantUnit(Strict):

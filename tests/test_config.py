@@ -15,7 +15,7 @@ from pydantic import BaseModel, ValidationError
 
 from blocks import modes
 from configs import PAPER_DIR, PAPER_SCENARIOS
-from configs.load import load_scenario
+from configs.load import load_controller, load_scenario
 from configs.schema import (
     AwoConfig,
     DmcTuning,
@@ -44,10 +44,10 @@ def write(tmp_path: Path, mutate: Callable[[dict[str, Any]], object], name: str 
     return path
 
 
-def message(path: Path) -> str:
-    """The ConfigError message load_scenario gives for ``path`` (it must raise)."""
+def message(path: Path, load: Callable[[Path], object] = load_scenario) -> str:
+    """The ConfigError message ``load`` (load_scenario) gives for ``path`` (it must raise)."""
     with pytest.raises(ConfigError) as info:
-        load_scenario(path)
+        load(path)
     return str(info.value)
 
 
@@ -372,3 +372,81 @@ def test_to_params_carries_limits_range_and_mode() -> None:
     assert (lp.pv_lo, lp.pv_hi) == (0.0, 10.0)
     assert lp.mode_target == modes.MAN
     assert lp.out_init == 1.5
+
+
+# -- live controller: plant I/O in array mode ------------------------------------------------------
+
+LIVE_CONTROLLER: dict[str, Any] = yaml.safe_load(
+    (PAPER_DIR.parent / "live" / "controller_sim_a.yaml").read_text(encoding="utf-8")
+)
+ARRAYS = {"pv_array_node": "s=Plant.PV_ARRAY", "mv_array_node": "s=Plant.MV_ARRAY"}
+
+
+def live_controller(tmp_path: Path, indices: list[Any] | None, **plant: Any) -> Path:
+    """controller_sim_a with three loops; with ``indices``, each loop's io is just that index."""
+    data = copy.deepcopy(LIVE_CONTROLLER)
+    loop = data["loops"][0]
+    data["loops"] = [copy.deepcopy({**loop, "tag": f"FIC10{i + 1}"}) for i in range(3)]
+    for i, lp in enumerate(data["loops"]):
+        lp["io"]["pv_node"], lp["io"]["mv_node"] = f"s=FIC10{i + 1}.PV", f"s=FIC10{i + 1}.MV"
+        if indices is not None:
+            lp["io"] = {"mv_range": lp["io"]["mv_range"]}
+            if indices[i] is not None:
+                lp["io"]["index"] = indices[i]
+    data["plant"].update(plant)
+    path = tmp_path / "controller.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    return path
+
+
+def test_array_mode_loads_with_a_permutation_of_indices(tmp_path: Path) -> None:
+    """Both array nodes and indices 0..n-1 in any order load; scalar mode stays the default."""
+    cfg = load_controller(live_controller(tmp_path, [2, 0, 1], **ARRAYS))
+    assert cfg.plant.array_mode and cfg.plant.mv_array_node == "s=Plant.MV_ARRAY"
+    assert [lp.io.index for lp in cfg.loops] == [2, 0, 1]
+    assert all(lp.io.pv_node is None and lp.io.mv_node is None for lp in cfg.loops)
+    scalar = load_controller(live_controller(tmp_path, None))
+    assert not scalar.plant.array_mode and scalar.loops[1].io.pv_node == "s=FIC102.PV"
+    with pytest.raises(ValidationError):
+        cfg.plant.pv_array_node = None  # type: ignore[misc]
+
+
+@pytest.mark.parametrize(
+    ("indices", "plant", "expected"),
+    [
+        (None, {"pv_array_node": "s=Plant.PV_ARRAY"},
+         ["plant: expected pv_array_node and mv_array_node together", "got only pv_array_node"]),
+        (None, {"mv_array_node": "s=Plant.MV_ARRAY"}, ["got only mv_array_node"]),
+        ([0, 1, None], ARRAYS, ["loops[2].io.index (array mode: an element 0..2), got none"]),
+        ([0, 1, 3], ARRAYS, ["loops[2].io.index in 0..2 (one array element per loop), got 3"]),
+        ([0, 2, 2], ARRAYS, ["loops[2].io.index unique, got 2 again (already loops[1])"]),
+        ([0, 1, -1], ARRAYS, ["loops[2].io.index: expected greater than or equal to 0, got -1"]),
+        ([0, 1, "2"], ARRAYS, ["loops[2].io.index: expected a valid integer, got '2'"]),
+        ([0, 1, True], ARRAYS, ["loops[2].io.index: expected a valid integer, got True"]),
+    ],
+)  # fmt: skip
+def test_array_mode_errors_name_field_expected_and_got(
+    tmp_path: Path, indices: list[Any] | None, plant: dict[str, Any], expected: list[str]
+) -> None:
+    """A lone array node, a missing, out-of-range, repeated or non-integer index: one clear message."""
+    text = message(live_controller(tmp_path, indices, **plant), load_controller)
+    for part in expected:
+        assert part in text, text
+
+
+def test_each_mode_refuses_the_other_modes_fields(tmp_path: Path) -> None:
+    """Array mode refuses per-loop nodes (they would be ignored); scalar mode needs them, not an index."""
+    path = live_controller(tmp_path, [0, 1, 2], **ARRAYS)
+    data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    data["loops"][1]["io"]["pv_node"] = "s=FIC102.PV"
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    assert "expected no loops[1].io.pv_node in array mode" in message(path, load_controller)
+
+    path = live_controller(tmp_path, None)
+    data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    del data["loops"][0]["io"]["mv_node"]
+    data["loops"][2]["io"]["index"] = 2
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    text = message(path, load_controller)
+    assert "expected loops[0].io.mv_node (scalar mode: plant has no pv_array_node), got none" in text
+    assert "expected no loops[2].io.index in scalar mode" in text and "got 2" in text
