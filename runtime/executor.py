@@ -18,14 +18,22 @@ block diagram — so a scan is ``step`` calls and dictionary stores with no inte
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from types import CodeType
 from typing import Any
 
 from blocks import status
 from runtime.errors import ConfigError
 from runtime.graph import CompiledGraph, parse_ref
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled(source: str, filename: str) -> CodeType:
+    # A study builds the same graph for run after run: compile its scan once per process.
+    return compile(source, filename, "exec")
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,7 +78,7 @@ class Executor:
             "nan": math.nan,
             "inf": math.inf,
         }
-        exec(compile(self.source, f"<scan of {len(self.order)} blocks>", "exec"), namespace)
+        exec(_compiled(self.source, f"<scan of {len(self.order)} blocks>"), namespace)
         self._run = namespace["make_scan"](self)
         self._commands: list[Command] = []
         self.scan_count = 0
