@@ -4,6 +4,8 @@ The controller reaches the plant only through OPC UA, exactly as it would reach 
 reads ``PV`` and writes ``MV``. Address space (string NodeIds in ``cfg.namespace_uri``)::
 
     Objects/Plant/                        Folder      s=Plant
+    ├── PV_ARRAY            Double[n]          r   s=Plant.PV_ARRAY       every PV, in unit order
+    ├── MV_ARRAY            Double[n]          rw  s=Plant.MV_ARRAY       every MV, in unit order
     ├── <tag>/                            Object      s=<tag>, one per unit
     │   ├── PV              AnalogItemType  Double  r   s=<tag>.PV         EURange = pv_range
     │   ├── MV              AnalogItemType  Double  rw  s=<tag>.MV         EURange = mv_range
@@ -21,6 +23,12 @@ reads ``PV`` and writes ``MV``. Address space (string NodeIds in ``cfg.namespace
 Every value is served with StatusCode Good, SourceTimestamp = the wall time of the sample it belongs
 to, and ServerTimestamp = when it was published. All units share one sample clock ``k``.
 
+The two arrays are a process image, as PLC servers offer, so that a client moves every PV in one
+item and every MV in one item instead of one item per unit: element ``i`` is ``units[i]`` of the
+config (ValueRank 1, ArrayDimensions ``[n]``, n = the number of units). They are views of the same
+plant, not copies: ``PV_ARRAY`` is published with the scalar PVs, same values and SourceTimestamp,
+and an MV written through either ``MV_ARRAY`` or ``<tag>.MV`` is what the other one reads.
+
 Writes
 ------
 Validated per item by wrapping ``iserver.attribute_service.write`` (OPCUA_NOTES §4, the only hook that
@@ -30,12 +38,18 @@ advances:
 - ``BadNotWritable``: a read-only node of ours, or any attribute other than Value of one.
 - ``BadWriteNotSupported``: a write carrying a non-Good StatusCode (asyncua would null the value) or an
   IndexRange.
-- ``BadTypeMismatch``: not a scalar of the node's type (Double, or UInt32 for STEP, as the engine writes it).
+- ``BadTypeMismatch``: not a scalar of the node's type (Double, or UInt32 for STEP, as the engine writes it);
+  for ``MV_ARRAY``, not a one-dimensional Double array of exactly n elements. A wrong length is a
+  type mismatch because ValueRank and ArrayDimensions are part of the variable's type (Part 3 §5.6.2);
+  BadIndexRangeInvalid would mean a malformed IndexRange, and IndexRange writes are refused anyway.
 - ``BadOutOfRange``: MV outside its EURange, NaN or infinite values, a negative noise std, a STEP below
-  the current one or more than :data:`MAX_STEPS_PER_WRITE` ahead.
+  the current one or more than :data:`MAX_STEPS_PER_WRITE` ahead. One bad element of ``MV_ARRAY``
+  refuses the whole array: no unit's MV changes.
 
 Accepted items are stored with the server's timestamps and act on the simulator: MV is held from the
 current sample on (``PlantSimulator.apply``), DIST_STEP and the noise stds from the next sample on.
+An accepted ``MV_ARRAY`` write is an MV write of every unit: each ``<tag>.MV`` takes its element and
+each ``MV_WRITES`` counts one. After a request that wrote scalar MVs, ``MV_ARRAY`` is refreshed once.
 Nodes that are not ours are forwarded to asyncua unchanged.
 
 Time
@@ -84,6 +98,8 @@ from runtime.units import eu_information
 
 __all__ = [
     "MAX_STEPS_PER_WRITE",
+    "MV_ARRAY",
+    "PV_ARRAY",
     "PlantServer",
     "build_parser",
     "check_config",
@@ -99,6 +115,12 @@ EXIT_START_FAILED = 1
 
 SIMULATION = "Simulation"
 """Name of the simulation object, hence not allowed as a unit tag."""
+
+PV_ARRAY = "Plant.PV_ARRAY"
+"""String NodeId of the Double[] of every unit's PV, in the config's unit order."""
+
+MV_ARRAY = "Plant.MV_ARRAY"
+"""String NodeId of the writable Double[] of every unit's MV, in the config's unit order."""
 
 _OVERRUN_FEW = 3
 """Samples simulated late in one wake-up beyond which ``plant_overrun`` is logged."""
@@ -117,6 +139,8 @@ class _Writable:
     vtype: ua.VariantType
     accept: Callable[[Any], bool]
     apply: Callable[[Any], Awaitable[None]]
+    length: int | None = None
+    """None for a scalar; else the exact length of the one-dimensional array the node takes."""
 
 
 @dataclass(slots=True)
@@ -124,6 +148,7 @@ class _Unit:
     cfg: PlantUnit
     sim: PlantSimulator
     pv: ua.NodeId
+    mv: ua.NodeId
     mv_writes: ua.NodeId
     writes: int = 0
 
@@ -162,12 +187,15 @@ class PlantServer:
         self._k = 0
         self._idx = 0
         self._sim_time = self._samples_node = self._step_node = ua.NodeId()
+        self._pv_array = self._mv_array = ua.NodeId()
+        self._mv_array_stale = False
 
     # -- lifecycle ---------------------------------------------------------------------------------
 
     async def __aenter__(self) -> Self:
         check_config(self._cfg)
         self._units, self._writable, self._read_only, self._k = [], {}, set(), 0
+        self._mv_array_stale = False
         server = Server()
         await server.init()
         server.set_endpoint(self._url)
@@ -265,8 +293,10 @@ class PlantServer:
     async def _publish(self, source_ts: datetime) -> None:
         server = self._require()
         now = datetime.now(UTC)
-        for unit in self._units:
-            await server.write_attribute_value(unit.pv, _value(unit.sim.measure(), source_ts, now))
+        pvs = [unit.sim.measure() for unit in self._units]
+        for unit, pv in zip(self._units, pvs, strict=True):
+            await server.write_attribute_value(unit.pv, _value(pv, source_ts, now))
+        await server.write_attribute_value(self._pv_array, _dv(_doubles(pvs), source_ts, now))
         k = self._k
         await server.write_attribute_value(
             self._sim_time, _value(k * self._cfg.sample_time_s, source_ts, now)
@@ -290,6 +320,7 @@ class PlantServer:
         for i, ucfg in enumerate(cfg.units):
             sim = build_plant(ucfg.plant, cfg.sample_time_s, ucfg.u0, cfg.seed + i)
             self._units.append(await self._build_unit(plant, ucfg, sim, now))
+        await self._build_arrays(plant, now)
         obj = await plant.add_object(self._node(SIMULATION), self._qname(SIMULATION))
         for name, value, doc in (
             ("SIM_TIME_S", ua.Variant(0.0, ua.VariantType.Double), "simulation time k * sample_time_s, s"),
@@ -329,13 +360,12 @@ class PlantServer:
             now,
             writable=False,
         )
-        unit = _Unit(ucfg, sim, pv, mv_writes)
+        unit = _Unit(ucfg, sim, pv, mv, mv_writes)
         lo, hi = ucfg.mv_range
 
         async def apply_mv(v: float) -> None:
-            sim.apply(v)
-            unit.writes += 1
-            await self._require().write_attribute_value(mv_writes, _value(unit.writes, datetime.now(UTC)))
+            await self._apply_unit_mv(unit, v, datetime.now(UTC))
+            self._mv_array_stale = True
 
         async def apply_step(v: float) -> None:
             sim.add_output_step(v)
@@ -369,6 +399,40 @@ class PlantServer:
             )
             self._writable[nodeid] = _Writable(dbl, accept, apply)
         return unit
+
+    async def _build_arrays(self, plant: Node, now: datetime) -> None:
+        server = self._require()
+        units = self._units
+        n = len(units)
+        ranges = [u.cfg.mv_range for u in units]
+        tags = ", ".join(u.cfg.tag for u in units)
+        for name, values, doc in (
+            ("PV_ARRAY", [u.sim.measure() for u in units], f"every PV, element i = unit i: {tags}"),
+            (
+                "MV_ARRAY",
+                [u.sim.u for u in units],
+                f"every MV (write all n at once), element i = unit i: {tags}",
+            ),
+        ):
+            nodeid = await self._add_variable(
+                plant, f"Plant.{name}", name, _doubles(values), doc, now, writable=name == "MV_ARRAY"
+            )
+            # add_variable leaves a list at ValueRank 0 (one or more dimensions) with no ArrayDimensions;
+            # a client sizing its buffers or checking the process image needs the real shape.
+            var = server.get_node(nodeid)
+            await var.write_attribute(
+                ua.AttributeIds.ValueRank,
+                ua.DataValue(ua.Variant(ua.ValueRank.OneDimension, ua.VariantType.Int32)),
+            )
+            await var.write_attribute(
+                ua.AttributeIds.ArrayDimensions, ua.DataValue(ua.Variant([n], ua.VariantType.UInt32))
+            )
+        self._pv_array, self._mv_array = self._node(PV_ARRAY), self._node(MV_ARRAY)
+
+        def accept(vs: list[Any]) -> bool:
+            return all(_finite(v) and lo <= v <= hi for v, (lo, hi) in zip(vs, ranges, strict=True))
+
+        self._writable[self._mv_array] = _Writable(ua.VariantType.Double, accept, self._apply_mv_array, n)
 
     async def _add_variable(
         self,
@@ -431,6 +495,24 @@ class PlantServer:
 
     # -- writes ------------------------------------------------------------------------------------
 
+    async def _apply_unit_mv(self, unit: _Unit, v: float, now: datetime) -> None:
+        unit.sim.apply(v)
+        unit.writes += 1
+        await self._require().write_attribute_value(unit.mv_writes, _value(unit.writes, now))
+
+    async def _apply_mv_array(self, values: list[float]) -> None:
+        # The array value itself is already stored; each unit's scalar MV is the other view of it.
+        server = self._require()
+        now = datetime.now(UTC)
+        for unit, v in zip(self._units, values, strict=True):
+            await server.write_attribute_value(unit.mv, _value(v, now))
+            await self._apply_unit_mv(unit, v, now)
+
+    async def _refresh_mv_array(self) -> None:
+        self._mv_array_stale = False
+        values = [unit.sim.u for unit in self._units]
+        await self._require().write_attribute_value(self._mv_array, _dv(_doubles(values), datetime.now(UTC)))
+
     def _accept_step(self, v: Any) -> bool:
         return isinstance(v, int) and self._k <= v <= self._k + MAX_STEPS_PER_WRITE
 
@@ -446,7 +528,7 @@ class PlantServer:
         if (dv.StatusCode is not None and not dv.StatusCode.is_good()) or item.IndexRange:
             return ua.StatusCodes.BadWriteNotSupported
         v = dv.Value
-        if v is None or v.VariantType != rule.vtype or v.is_array or v.Dimensions:
+        if v is None or v.VariantType != rule.vtype or not _shaped(v, rule.length):
             return ua.StatusCodes.BadTypeMismatch
         if not rule.accept(v.Value):
             return ua.StatusCodes.BadOutOfRange
@@ -486,6 +568,8 @@ class PlantServer:
             if status.is_good():
                 await rule.apply(value.Value)
             results.append(status)
+        if self._mv_array_stale:
+            await self._refresh_mv_array()
         return results
 
     def _rejected(self, nodeid: ua.NodeId, code: int) -> ua.StatusCode:
@@ -502,6 +586,22 @@ def _dv(value: ua.Variant, source_ts: datetime, server_ts: datetime | None = Non
         SourceTimestamp=cast(ua.DateTime, source_ts),
         ServerTimestamp=cast(ua.DateTime, source_ts if server_ts is None else server_ts),
     )
+
+
+def _shaped(v: ua.Variant, length: int | None) -> bool:
+    """A scalar (``length`` None), or a flat array of exactly ``length`` elements."""
+    if length is None:
+        return not v.is_array and not v.Dimensions
+    return (
+        bool(v.is_array)
+        and isinstance(v.Value, list)
+        and len(v.Value) == length
+        and v.Dimensions in (None, [length])
+    )
+
+
+def _doubles(values: list[float]) -> ua.Variant:
+    return ua.Variant(values, ua.VariantType.Double)
 
 
 def _value(v: float | int, source_ts: datetime, server_ts: datetime | None = None) -> ua.DataValue:

@@ -24,10 +24,11 @@ from pathlib import Path
 from typing import IO, Any
 
 import pytest
+import yaml
 from asyncua import Client, ua
 
 from plant_sim import Fopdt, PlantSimulator
-from plant_sim.server import MAX_STEPS_PER_WRITE, load_config, main
+from plant_sim.server import MAX_STEPS_PER_WRITE, MV_ARRAY, PV_ARRAY, load_config, main
 from runtime.sim import build_plant
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,12 +55,12 @@ def _free_port() -> int:
 class PlantProcess:
     """A running ``plant_sim.server`` subprocess; its stdout is drained by a thread into a queue."""
 
-    def __init__(self, args: list[str], stderr: IO[str]) -> None:
+    def __init__(self, args: list[str], stderr: IO[str], config: Path = CONFIG) -> None:
         self.url = f"opc.tcp://127.0.0.1:{_free_port()}/plant/"
         self.stderr = stderr
         self.ready: dict[str, Any] = {}
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "plant_sim.server", str(CONFIG), "--endpoint", self.url, *args],
+            [sys.executable, "-m", "plant_sim.server", str(config), "--endpoint", self.url, *args],
             cwd=ROOT,
             stdout=subprocess.PIPE,
             stderr=stderr,
@@ -102,9 +103,9 @@ class PlantProcess:
 
 
 @contextlib.contextmanager
-def plant_process(tmp: Path, *args: str) -> Iterator[PlantProcess]:
+def plant_process(tmp: Path, *args: str, config: Path = CONFIG) -> Iterator[PlantProcess]:
     with (tmp / "stderr.txt").open("w+") as stderr:
-        p = PlantProcess(list(args), stderr)
+        p = PlantProcess(list(args), stderr, config)
         try:
             p.ready = p.wait_for("plant_ready", READY_TIMEOUT_S)
             yield p
@@ -231,6 +232,8 @@ async def test_address_space(lockstep: PlantProcess) -> None:
         assert {(await c.read_browse_name()).Name for c in await plant.get_children()} == {
             "FIC101",
             "Simulation",
+            "PV_ARRAY",
+            "MV_ARRAY",
         }
         for obj, names in (("FIC101", UNIT_VARS), ("Simulation", SIM_VARS)):
             children = await (await plant.get_child(f"{ns}:{obj}")).get_children()
@@ -432,3 +435,118 @@ def test_sigterm_stops_cleanly(tmp_path: Path) -> None:
         assert p.proc.wait(EXIT_TIMEOUT_S) == 0
         stopped = p.wait_for("plant_stopped", EXIT_TIMEOUT_S)
         assert stopped["signal"] == signal.SIGTERM.name
+
+
+# -- the process image: PV_ARRAY and MV_ARRAY ------------------------------------------------------
+
+# Three units with different operating points and MV ranges, so element order and per-element
+# range checks show; each unit has its own noise seed (cfg.seed + i), so their PVs differ.
+IMAGE_UNITS = [("FIC101", 0.0, (-20.0, 20.0)), ("TIC202", 50.0, (0.0, 100.0)), ("LIC303", -1.0, (-5.0, 5.0))]
+
+
+def image_config(tmp: Path) -> Path:
+    data = yaml.safe_load(CONFIG.read_text())
+    unit = data["units"][0]
+    data["units"] = [{**unit, "tag": t, "u0": u0, "mv_range": list(r)} for t, u0, r in IMAGE_UNITS]
+    path = tmp / "plant_image.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+@pytest.fixture(scope="module")
+def image(tmp_path_factory: pytest.TempPathFactory) -> Iterator[PlantProcess]:
+    """A three-unit lockstep server shared by the array tests."""
+    tmp = tmp_path_factory.mktemp("image")
+    with plant_process(tmp, "--mode", "lockstep", config=image_config(tmp)) as p:
+        yield p
+
+
+def dbls(xs: list[float]) -> ua.Variant:
+    return ua.Variant(xs, ua.VariantType.Double)
+
+
+async def views(client: Client, ns: int) -> tuple[list[float], list[float], list[int]]:
+    """MV_ARRAY, the scalar MVs and the MV_WRITES counters, in unit order."""
+    array = await client.get_node(nid(MV_ARRAY, ns)).read_value()
+    scalars = [await client.get_node(nid(f"{t}.MV", ns)).read_value() for t, _, _ in IMAGE_UNITS]
+    counts = [await client.get_node(nid(f"{t}.MV_WRITES", ns)).read_value() for t, _, _ in IMAGE_UNITS]
+    return array, scalars, counts
+
+
+async def test_arrays_are_one_dimensional_doubles_in_unit_order(image: PlantProcess) -> None:
+    """Both arrays: Double, ValueRank 1, ArrayDimensions [3]; PV_ARRAY read-only, MV_ARRAY writable;
+    MV_ARRAY starts at the units' u0."""
+    async with connect(image.url) as (client, ns):
+        for name, writable in ((PV_ARRAY, False), (MV_ARRAY, True)):
+            var = client.get_node(nid(name, ns))
+            assert await var.read_data_type() == ua.NodeId(ua.ObjectIds.Double)
+            assert (await var.read_attribute(ua.AttributeIds.ValueRank)).Value.Value == 1
+            assert (await var.read_attribute(ua.AttributeIds.ArrayDimensions)).Value.Value == [3]
+            access = (await var.read_attribute(ua.AttributeIds.AccessLevel)).Value.Value
+            assert bool(ua.ua_binary.test_bit(access, ua.AccessLevel.CurrentWrite)) is writable
+            assert "FIC101, TIC202, LIC303" in (await var.read_description()).Text
+        array, scalars, _ = await views(client, ns)
+        assert array == scalars == [u0 for _, u0, _ in IMAGE_UNITS]
+
+
+async def test_pv_array_is_published_with_the_scalar_pvs(image: PlantProcess) -> None:
+    """Before and after a step, PV_ARRAY[i] is unit i's PV, bit for bit, with the same SourceTimestamp."""
+    async with connect(image.url) as (client, ns):
+        step = client.get_node(nid("Simulation.STEP", ns))
+        for _ in range(3):
+            array = await client.get_node(nid(PV_ARRAY, ns)).read_data_value()
+            scalars = [await client.get_node(nid(f"{t}.PV", ns)).read_data_value() for t, _, _ in IMAGE_UNITS]
+            assert array.StatusCode.is_good() and array.Value.VariantType == ua.VariantType.Double
+            assert array.Value.Value == [dv.Value.Value for dv in scalars]
+            assert len(set(array.Value.Value)) == 3  # three different units, not one value copied
+            assert {dv.SourceTimestamp for dv in scalars} == {array.SourceTimestamp}
+            assert await write(client, [(step.nodeid, u32(await step.read_value() + 1))]) == ["Good"]
+        assert await write(client, [(nid(PV_ARRAY, ns), dbls([0.0, 0.0, 0.0]))]) == ["BadNotWritable"]
+
+
+async def test_mv_array_and_scalar_mvs_are_two_views(image: PlantProcess) -> None:
+    """An MV_ARRAY write sets every unit's MV and counts one write each; a scalar MV write shows in
+    MV_ARRAY; [MV_ARRAY, STEP] in one request applies the MVs, then advances."""
+    async with connect(image.url) as (client, ns):
+        _, _, counts = await views(client, ns)
+        assert await write(client, [(nid(MV_ARRAY, ns), dbls([1.5, 75.0, -4.0]))]) == ["Good"]
+        assert await views(client, ns) == ([1.5, 75.0, -4.0], [1.5, 75.0, -4.0], [c + 1 for c in counts])
+        mv = await client.get_node(nid(MV_ARRAY, ns)).read_data_value()
+        assert mv.StatusCode.is_good() and mv.SourceTimestamp is not None
+
+        assert await write(client, [(nid("TIC202.MV", ns), dbl(12.0))]) == ["Good"]
+        want = [counts[0] + 1, counts[1] + 2, counts[2] + 1]
+        assert await views(client, ns) == ([1.5, 12.0, -4.0], [1.5, 12.0, -4.0], want)
+
+        step = nid("Simulation.STEP", ns)
+        k = await client.get_node(step).read_value()
+        statuses = await write(client, [(nid(MV_ARRAY, ns), dbls([-1.0, 0.0, 5.0])), (step, u32(k + 1))])
+        assert statuses == ["Good", "Good"]
+        assert await client.get_node(nid("Simulation.SAMPLES", ns)).read_value() == k + 1
+        assert (await views(client, ns))[:2] == ([-1.0, 0.0, 5.0], [-1.0, 0.0, 5.0])
+
+
+@pytest.mark.parametrize(
+    ("value", "status"),
+    [
+        (dbls([1.0, 2.0]), "BadTypeMismatch"),  # too short
+        (dbls([1.0, 2.0, 3.0, 4.0]), "BadTypeMismatch"),  # too long
+        (ua.Variant([1.0, 2.0, 3.0], ua.VariantType.Float), "BadTypeMismatch"),
+        (ua.Variant([1, 2, 3], ua.VariantType.Int64), "BadTypeMismatch"),
+        (dbl(1.0), "BadTypeMismatch"),  # a scalar
+        (ua.Variant([[1.0, 2.0, 3.0]], ua.VariantType.Double), "BadTypeMismatch"),  # 1 x 3 matrix
+        (dbls([1.0, math.nan, 3.0]), "BadOutOfRange"),
+        (dbls([1.0, 2.0, math.inf]), "BadOutOfRange"),
+        (dbls([1.0, -0.5, 3.0]), "BadOutOfRange"),  # inside unit 0's range, outside unit 1's [0, 100]
+        (dbls([1.0, 2.0, 5.000001]), "BadOutOfRange"),  # unit 2's [-5, 5]
+    ],
+)
+async def test_bad_mv_array_writes_change_nothing(
+    image: PlantProcess, value: ua.Variant, status: str
+) -> None:
+    """Wrong length, type or shape: BadTypeMismatch; any non-finite or out-of-range element:
+    BadOutOfRange. Either way no unit's MV, no counter and no array element moves."""
+    async with connect(image.url) as (client, ns):
+        before = await views(client, ns)
+        assert await write(client, [(nid(MV_ARRAY, ns), value)]) == [status]
+        assert await views(client, ns) == before
