@@ -1,10 +1,14 @@
 """The live runtime under operator load: scan lateness, overruns, plant I/O and start-up, 50 loops.
 
-Two runs on the same generated configs (50 loops FIC001…FIC050, ≈1570 tags, 100 ms wall-clock scan
+Three runs on the same generated configs (50 loops FIC001…FIC050, ≈1570 tags, 100 ms wall-clock scan
 period: scan_period_s 1 at time_scale 10, against a 50-unit plant simulator sampling every 100 ms):
 
 - **architecture**: ``softdcs run`` — the scan engine in its own process, the OPC UA gateway a
-  supervised child process (ARCHITECTURE.md §1);
+  supervised child process (ARCHITECTURE.md §1), plant I/O in scalar mode (one node per PV and per
+  MV: 50 items read and 50 written per scan);
+- **architecture, array I/O**: the same with the plant link in array mode (the plant's
+  ``Plant.PV_ARRAY`` read and ``Plant.MV_ARRAY`` written: one item each way per scan). Scalar is the
+  baseline, array the candidate; the plant I/O goal is judged on this run. It skips the idle window;
 - **in-loop baseline**: ``python -m bench.inloop`` — the same :func:`runtime.engine.serve` with the
   gateway running inside the engine's event loop, the configuration §1 measured and rejected.
 
@@ -52,6 +56,7 @@ import numpy as np
 import yaml
 
 from bench.timing import Goal, Section
+from plant_sim.server import MV_ARRAY, PV_ARRAY
 from runtime.engine import STATS_EVERY, MonotonicClock
 from runtime.procs import ROOT, Child, free_port, spawn
 
@@ -67,11 +72,11 @@ WINDOW_S = STATS_EVERY * WALL_PERIOD_S  # one scan_stats window: 100 scans = 10 
 READY_TIMEOUT_S = 60.0  # plant_ready, first_scan, gateway_ready, load_started: each bounded
 IDLE_WINDOWS = 1  # scan_stats windows measured with no client connected, before the load
 LOAD_WARMUP_S = 3.0  # after the load is set up (browsed, subscribed): discarded
-MEASURE_WINDOWS = 3  # scan_stats windows measured under load (30 s)
+MEASURE_WINDOWS = 2  # scan_stats windows measured under load (20 s; 2 not 3 pays for the array run)
 LOAD_MAX_S = LOAD_WARMUP_S + (MEASURE_WINDOWS + 2) * WINDOW_S  # the load process's own time bound
 MAX_READS = 200_000  # the reader's bound on Read requests (time is the bound that binds)
 STOP_TIMEOUT_S = 10.0
-TICKER_MAX_S = 300.0  # the ticker's own time bound (it is stopped when both runs end)
+TICKER_MAX_S = 300.0  # the ticker's own time bound (it is stopped when the runs end)
 
 GOAL_LATENESS_P99_MS = 2.0
 GOAL_LATENESS_MAX_MS = 10.0
@@ -89,8 +94,9 @@ def tag(i: int) -> str:
     return f"FIC{i:03d}"
 
 
-def write_configs(tmp: Path) -> tuple[Path, Path]:
-    """A 50-unit plant (sim_a's unit without its disturbance) and the 50 matching loops."""
+def write_configs(tmp: Path) -> tuple[Path, Path, Path]:
+    """A 50-unit plant (sim_a's unit without its disturbance) and the 50 matching loops, wired to
+    its scalar nodes and (a second controller config) to its process-image arrays."""
     plant = yaml.safe_load((LIVE / "plant_sim_a.yaml").read_text())
     unit = plant["units"][0]
     unit["plant"]["disturbances"] = []
@@ -107,10 +113,18 @@ def write_configs(tmp: Path) -> tuple[Path, Path]:
         }
         for i in range(1, LOOPS + 1)
     ]
+    array = {
+        **ctrl,
+        "loops": [
+            {**lp, "io": {"index": i, "mv_range": lp["io"]["mv_range"]}} for i, lp in enumerate(ctrl["loops"])
+        ],
+        "plant": {**ctrl["plant"], "pv_array_node": f"s={PV_ARRAY}", "mv_array_node": f"s={MV_ARRAY}"},
+    }
     plant_path, ctrl_path = tmp / "plant_50.yaml", tmp / "controller_50.yaml"
-    plant_path.write_text(yaml.safe_dump(plant, sort_keys=False))
-    ctrl_path.write_text(yaml.safe_dump(ctrl, sort_keys=False))
-    return plant_path, ctrl_path
+    array_path = tmp / "controller_50_array.yaml"
+    for path, data in ((plant_path, plant), (ctrl_path, ctrl), (array_path, array)):
+        path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return plant_path, ctrl_path, array_path
 
 
 # --- the machine floor --------------------------------------------------------------------------
@@ -340,7 +354,16 @@ def start_plant(plant_cfg: Path) -> tuple[Child, str]:
     return plant, plant_url
 
 
-def run_once(kind: str, ctrl_cfg: Path, plant: Child, plant_url: str) -> RunResult:
+def run_once(
+    kind: str,
+    ctrl_cfg: Path,
+    plant: Child,
+    plant_url: str,
+    *,
+    name: str = "",
+    idle_windows: int = IDLE_WINDOWS,
+) -> RunResult:
+    """One controller process (``kind``: architecture or in-loop baseline) under the load."""
     t_run = time.monotonic()
     gateway_url = f"opc.tcp://127.0.0.1:{free_port()}/softdcs/"
     engine_port = free_port()
@@ -354,8 +377,8 @@ def run_once(kind: str, ctrl_cfg: Path, plant: Child, plant_url: str) -> RunResu
 
         idle: Figures | None = None
         idle_ws: list[Window] = []
-        if IDLE_WINDOWS:
-            idle_ws = wait_windows(ctrl, t_first, t_ready, IDLE_WINDOWS, (IDLE_WINDOWS + 2) * WINDOW_S + 10.0)
+        if idle_windows:
+            idle_ws = wait_windows(ctrl, t_first, t_ready, idle_windows, (idle_windows + 2) * WINDOW_S + 10.0)
             idle = aggregate(idle_ws, windows(ctrl, t_first))
 
         load = spawn(
@@ -386,7 +409,7 @@ def run_once(kind: str, ctrl_cfg: Path, plant: Child, plant_url: str) -> RunResu
         warnings = {e: sum(1 for r in in_window if r.get("event") == e) for e in WARN_EVENTS}
         overrun_ms = [float(r.get("exec_ms", 0.0)) for r in in_window if r.get("event") == "overrun"]
     return RunResult(
-        name=kind,
+        name=name or kind,
         startup_s=t_first - t_spawn,
         gateway_ready_s=t_ready - t_spawn,
         tags=int(got["gateway_ready"].get("tags", 0)),
@@ -446,7 +469,11 @@ def _floor_row(label: str, a: Floor | None, b: Floor | None, sec: Section) -> No
 
 
 def report(
-    arch: RunResult, base: RunResult, ticks: list[tuple[float, float]], plant_startup_s: float
+    arch: RunResult,
+    array: RunResult,
+    base: RunResult,
+    ticks: list[tuple[float, float]],
+    plant_startup_s: float,
 ) -> Section:
     sec = Section(
         f"live runtime: {LOOPS} loops, {arch.tags} tags, {WALL_PERIOD_S * 1e3:.0f} ms scan period,"
@@ -462,6 +489,12 @@ def report(
     if arch.idle is not None and base.idle is not None:
         sec.add(f"  idle ({arch.idle.windows} window, no client)")
         _table(_rows(arch.idle, base.idle)[:4], sec)
+    sec.add(f"  {'':<40} {'array I/O':>13} {'scalar I/O':>13} {'scalar/array':>12}")
+    sec.add(
+        f"  plant I/O modes, architecture under load (array: one Double[{LOOPS}] read and one written"
+        f" per scan; scalar: {LOOPS} items each way; {array.load.windows} windows each)"
+    )
+    _table(_rows(array.load, arch.load), sec)
     sec.add(
         f"  {'start-up to first scan':<40} {arch.startup_s:10.2f} s  {base.startup_s:10.2f} s"
         "  (controller spawn → first_scan, Python start-up included)"
@@ -480,7 +513,7 @@ def report(
     sec.add(
         f"  load: {arch.traffic.get('items')} monitored items, Read batches of {arch.traffic.get('batch')}"
     )
-    for r in (arch, base):
+    for r in (arch, array, base):
         cpu = ", ".join(f"{k} {v:.0f}%" for k, v in sorted(r.cpu.items()))
         sec.add(f"  CPU over the load window, {r.name}: {cpu} (of one core; {os.cpu_count()} cores)")
     sec.add("  machine floor: a process doing only the engine's sleep, same windows — p50 / p99 / max")
@@ -489,13 +522,14 @@ def report(
                floor(ticks, base.load_windows), sec)  # fmt: skip
     _floor_row("  idle (architecture | baseline)", floor(ticks, arch.idle_windows),
                floor(ticks, base.idle_windows), sec)  # fmt: skip
-    for r in (arch, base):
+    _floor_row("  under load (array I/O | —)", floor(ticks, array.load_windows), None, sec)
+    for r in (arch, array, base):
         if r.warnings:
             worst = f", overrun scans took up to {max(r.overrun_exec_ms):.1f} ms" if r.overrun_exec_ms else ""
             sec.add(f"  {r.name}: in the load window {r.warnings}{worst}")
     sec.add(
         f"  plant simulator ({LOOPS} units) start-up: {plant_startup_s:.1f} s;"
-        f" runs took {arch.seconds:.0f} s and {base.seconds:.0f} s"
+        f" runs took {arch.seconds:.0f} s, {array.seconds:.0f} s and {base.seconds:.0f} s"
     )
     if arch_floor is not None and (
         arch_floor.p99 > GOAL_LATENESS_P99_MS or arch_floor.max > GOAL_LATENESS_MAX_MS
@@ -510,26 +544,34 @@ def report(
         Goal("live: scan lateness p99 under load (architecture)", f.lateness_p99, GOAL_LATENESS_P99_MS, "ms"),
         Goal("live: scan lateness max under load (architecture)", f.lateness_max, GOAL_LATENESS_MAX_MS, "ms"),
         CountGoal("live: overruns under load (architecture)", f.overruns, GOAL_OVERRUNS, "overruns"),
-        Goal("live: plant I/O round trip p99 (architecture)", f.io_p99, GOAL_IO_P99_MS, "ms"),
+        Goal(
+            "live: plant I/O round trip p99 (architecture, array I/O)",
+            array.load.io_p99,
+            GOAL_IO_P99_MS,
+            "ms",
+        ),
         Goal("live: start-up to the first scan (architecture)", arch.startup_s, GOAL_STARTUP_S, "s"),
     ]
     return sec
 
 
 def run() -> Section:
-    """Both runs against one plant, architecture first, the machine-floor ticker beside them."""
+    """The three runs against one plant, architecture first, the machine-floor ticker beside them."""
     with tempfile.TemporaryDirectory(prefix="softdcs-bench-live-") as tmp, stopping([]) as children:
-        plant_cfg, ctrl_cfg = write_configs(Path(tmp))
+        plant_cfg, ctrl_cfg, array_cfg = write_configs(Path(tmp))
         tick = spawn("ticker", [EXE, "-m", "bench.live", "--ticker", "--seconds", str(TICKER_MAX_S)])
         children.append(tick)
         tick.drain()
         plant, plant_url = start_plant(plant_cfg)
         children.append(plant)
         arch = run_once("architecture", ctrl_cfg, plant, plant_url)
+        array = run_once(
+            "architecture", array_cfg, plant, plant_url, name="architecture, array I/O", idle_windows=0
+        )
         base = run_once("in-loop baseline", ctrl_cfg, plant, plant_url)
         ticks = [(float(r["t"]), float(r["late_ms"])) for r in events(tick, "tick")]
         plant_startup_s = float(events(plant, "plant_ready")[0].get("startup_s", float("nan")))
-    return report(arch, base, ticks, plant_startup_s)
+    return report(arch, array, base, ticks, plant_startup_s)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
