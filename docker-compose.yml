@@ -33,7 +33,14 @@ services:
       - opc.tcp://0.0.0.0:4840/softdcs/
       - --engine-port
       - "4850"
+      - --scan-priority
+      - "50"
       - --json-logs
+    # The scan at SCHED_FIFO 50 (runtime/rt.py), allowed to the image's non-root user by the rtprio
+    # limit. A host that still refuses it (no real-time budget for containers) gets a logged
+    # scan_priority warning and a time-shared scan, not a controller that will not start.
+    ulimits:
+      rtprio: 50
     environment:
       SOFTDCS_LOG_FORMAT: json
     volumes:

@@ -115,6 +115,12 @@ class ControllerConfig(Strict):
     scan_period_s: PositiveS = 1.0
     time_scale: float = Field(1.0, gt=0.0, le=1000.0)
     watchdog_overruns: int = Field(5, ge=1)
+    scan_priority: int | None = Field(
+        None,
+        ge=1,
+        le=99,
+        description="SCHED_FIFO priority of the engine process (needs CAP_SYS_NICE); none = time-shared",
+    )
     loops: list[LiveLoop] = Field(min_length=1)
     plant: PlantLink
     gateway: GatewayConfig = Field(default_factory=GatewayConfig)

@@ -199,4 +199,3 @@ def summary_run(
         "suggested_model": {"k": k_model / a, "theta_s": theta_model_s - n * ts_s + hint * ts_s},
         "final_state": result_final.get("adapt_state_name", ""),
     }
-

@@ -50,6 +50,7 @@ from runtime.ipc import TagInfo
 from runtime.logs import digest
 from runtime.loop import build_loop, merge, tag_ref
 from runtime.qp import daqp_solver
+from runtime.rt import apply_scan_priority
 from runtime.tags import BAD_NODE_ID_UNKNOWN, MethodInfo, TagTable
 
 log = structlog.get_logger()
@@ -824,6 +825,11 @@ async def serve(
         engine_ref.append(engine)
         if cfg.gateway.enable:
             await stack.enter_async_context(gateway(cfg, link.port))
+        # After the gateway is spawned, and reset on fork: only the scan runs at real-time priority.
+        sched = apply_scan_priority(cfg.scan_priority)
+        (log.warning if sched.error else log.info)(
+            "scan_priority", policy=sched.policy, priority=sched.priority, error=sched.error or None
+        )
         # What exists now lives as long as the engine: keep it out of the collector's full passes
         # (measured 56–109 ms for ~134k objects, a sure overrun) — collections stay short.
         gc.collect()
@@ -834,6 +840,7 @@ async def serve(
             engine_port=link.port,
             plant_link=io.link_up,
             mv_readback=mv0,
+            scan_policy=sched.policy,
         )
         await engine.run(stop)
     log.info("engine_stopped", scans=engine.stats.scans, overruns=engine.stats.overruns)

@@ -6,7 +6,8 @@ else; under the default time-sharing scheduler any of them can delay a scan by a
 preempts them at its deadline. The gateway, a separate process, stays at normal priority: a client
 flood then costs the gateway time, never the scan.
 
-It needs CAP_SYS_NICE (root, or ``cap_add: [SYS_NICE]`` in docker-compose). Without it the engine
+It needs CAP_SYS_NICE or an RLIMIT_RTPRIO of at least the priority (``ulimits: rtprio`` in
+docker-compose, ``LimitRTPRIO=`` in a systemd unit). Without it the engine
 runs at normal priority and says so: a missing privilege is a deployment fact to report, not a
 reason to refuse to control.
 """
@@ -39,5 +40,7 @@ def apply_scan_priority(priority: int | None) -> SchedulingResult:
     try:
         os.sched_setscheduler(0, policy, os.sched_param(priority))
     except OSError as exc:
-        return SchedulingResult("SCHED_OTHER", 0, f"{exc.strerror} (needs CAP_SYS_NICE)")
+        return SchedulingResult(
+            "SCHED_OTHER", 0, f"{exc.strerror} (needs CAP_SYS_NICE, or RLIMIT_RTPRIO ≥ {priority})"
+        )
     return SchedulingResult("SCHED_FIFO", priority)

@@ -32,6 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gateway-endpoint", help="override gateway.endpoint")
     p.add_argument("--engine-port", type=int, help="override gateway.engine_port (0 = any free port)")
     p.add_argument("--time-scale", type=float, help="override time_scale")
+    p.add_argument("--scan-priority", type=int, help="override scan_priority (SCHED_FIFO 1..99)")
     p.add_argument("--no-gateway", action="store_true", help="run the engine without the OPC UA gateway")
     p.add_argument("--json-logs", action="store_true", help="JSON log lines even on a terminal")
 
@@ -46,6 +47,8 @@ def overrides(args: argparse.Namespace) -> dict[str, Any]:
         out["gateway.engine_port"] = args.engine_port
     if args.time_scale is not None:
         out["time_scale"] = args.time_scale
+    if args.scan_priority is not None:
+        out["scan_priority"] = args.scan_priority
     if args.no_gateway:
         out["gateway.enable"] = False
     return out

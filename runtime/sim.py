@@ -205,4 +205,3 @@ def _events(
             last = cur
     events.sort(key=lambda e: e["t_s"])
     return events, updates
-

@@ -47,6 +47,9 @@ def test_compose_services_are_the_plant_and_the_controller() -> None:
         assert s["environment"]["SOFTDCS_LOG_FORMAT"] == "json"
     assert svc["controller"]["depends_on"]["plant"]["condition"] == "service_healthy"
     assert "opc.tcp://plant:4841/plant/" in svc["controller"]["command"]
+    cmd = svc["controller"]["command"]
+    priority = int(cmd[cmd.index("--scan-priority") + 1])
+    assert svc["controller"]["ulimits"]["rtprio"] >= priority
 
 
 def test_compose_commands_run_and_the_controller_reaches_the_plant() -> None:
@@ -68,6 +71,14 @@ def test_compose_commands_run_and_the_controller_reaches_the_plant() -> None:
         health = localise(svc["controller"]["healthcheck"]["test"][2:], ports, names)
         gateway_url = health[1]
         assert asyncio.run(_plant_link(gateway_url)) is True
+        # The real-time scan priority the compose file asks for: granted, or refused with the reason.
+        ctrl = children[-1]
+        sched = next(r for r in ctrl.lines if r.get("event") == "scan_priority")
+        if sched.get("error"):
+            assert sched["policy"] == "SCHED_OTHER"
+            assert "RLIMIT_RTPRIO" in sched["error"]
+        else:
+            assert (sched["policy"], sched["priority"]) == ("SCHED_FIFO", 50)
         # The compose healthcheck command itself says healthy (exit 0).
         proc = spawn("health", [*exe, *health], cwd=ROOT)
         assert proc.proc.wait(30) == 0

@@ -63,7 +63,7 @@ def test_fifo_when_permitted_reported_when_not_and_never_inherited() -> None:
     if got["error"]:
         # No CAP_SYS_NICE here: the process stays time-shared and the reason is given.
         assert got["policy"] == "SCHED_OTHER"
-        assert "CAP_SYS_NICE" in str(got["error"])
+        assert "RLIMIT_RTPRIO" in str(got["error"])
         assert got["actual"] == os.SCHED_OTHER
     else:
         assert (got["policy"], got["priority"]) == ("SCHED_FIFO", 20)
