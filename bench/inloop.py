@@ -26,7 +26,7 @@ from runtime import logs
 from runtime.engine import serve
 from runtime.errors import ConfigError
 from runtime.gateway import Gateway
-from runtime.run import overrides
+from runtime.run import add_arguments, overrides
 
 
 @contextlib.asynccontextmanager
@@ -52,11 +52,7 @@ async def _main(cfg: ControllerConfig, base_dir: Path) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.inloop", description=__doc__.splitlines()[0])
-    p.add_argument("config", help="controller YAML file")
-    p.add_argument("--plant-endpoint", help="override plant.endpoint")
-    p.add_argument("--gateway-endpoint", help="override gateway.endpoint")
-    p.add_argument("--engine-port", type=int, help="override gateway.engine_port (0 = any free port)")
-    p.add_argument("--time-scale", type=float, help="override time_scale")
+    add_arguments(p)  # the options of ``softdcs run``, so both take the same overrides
     args = p.parse_args(argv)
     args.no_gateway = False
     logs.configure(json_lines=True)

@@ -1,6 +1,6 @@
 """The live runtime under operator load: scan lateness, overruns, plant I/O and start-up, 50 loops.
 
-Three runs on the same generated configs (50 loops FIC001…FIC050, ≈1570 tags, 100 ms wall-clock scan
+Four runs on the same generated configs (50 loops FIC001…FIC050, ≈1570 tags, 100 ms wall-clock scan
 period: scan_period_s 1 at time_scale 10, against a 50-unit plant simulator sampling every 100 ms):
 
 - **architecture**: ``softdcs run`` — the scan engine in its own process, the OPC UA gateway a
@@ -9,6 +9,11 @@ period: scan_period_s 1 at time_scale 10, against a 50-unit plant simulator samp
 - **architecture, array I/O**: the same with the plant link in array mode (the plant's
   ``Plant.PV_ARRAY`` read and ``Plant.MV_ARRAY`` written: one item each way per scan). Scalar is the
   baseline, array the candidate; the plant I/O goal is judged on this run. It skips the idle window;
+- **architecture, array I/O, real-time**: the same again with the engine at SCHED_FIFO
+  ``SCAN_PRIORITY`` (``--scan-priority``, as docker-compose.yml deploys it; the gateway it spawns
+  stays time-shared) and the plant process at SCHED_FIFO ``PLANT_PRIORITY`` for the run — on a site
+  the field device has its own hardware, which the loaded machine here cannot give it. Its goals
+  are printed beside the time-shared ones; where the priority is refused the run says so;
 - **in-loop baseline**: ``python -m bench.inloop`` — the same :func:`runtime.engine.serve` with the
   gateway running inside the engine's event loop, the configuration §1 measured and rejected.
 
@@ -77,6 +82,9 @@ LOAD_MAX_S = LOAD_WARMUP_S + (MEASURE_WINDOWS + 2) * WINDOW_S  # the load proces
 MAX_READS = 200_000  # the reader's bound on Read requests (time is the bound that binds)
 STOP_TIMEOUT_S = 10.0
 TICKER_MAX_S = 300.0  # the ticker's own time bound (it is stopped when the runs end)
+
+SCAN_PRIORITY = 50  # SCHED_FIFO of the engine in the real-time run (as docker-compose.yml asks)
+PLANT_PRIORITY = 40  # the field device's own isolation, modelled on this one machine
 
 GOAL_LATENESS_P99_MS = 2.0
 GOAL_LATENESS_MAX_MS = 10.0
@@ -211,6 +219,7 @@ class RunResult:
     warnings: dict[str, int]
     overrun_exec_ms: list[float]
     seconds: float
+    policy: str = ""  # the engine's scheduling, from its scan_priority log line
 
 
 def ts(rec: dict[str, Any]) -> float:
@@ -299,11 +308,14 @@ def floor(ticks: list[tuple[float, float]], ws: list[Window]) -> Floor | None:
     return Floor(statistics.median(p50), max(p99), max(mx), late, n)
 
 
-def controller_argv(kind: str, cfg: Path, plant_url: str, gateway_url: str, engine_port: int) -> list[str]:
+def controller_argv(
+    kind: str, cfg: Path, plant_url: str, gateway_url: str, engine_port: int, priority: int | None = None
+) -> list[str]:
     common = ["--plant-endpoint", plant_url, "--gateway-endpoint", gateway_url]
     common += ["--engine-port", str(engine_port)]
     if kind == "architecture":
-        return [EXE, "-m", "runtime.cli", "run", str(cfg), *common, "--json-logs"]
+        rt = [] if priority is None else ["--scan-priority", str(priority)]
+        return [EXE, "-m", "runtime.cli", "run", str(cfg), *common, *rt, "--json-logs"]
     return [EXE, "-m", "bench.inloop", str(cfg), *common]
 
 
@@ -327,6 +339,20 @@ def stopping(children: list[Child]) -> Iterator[list[Child]]:
         for c in children:
             for rec in events(c, "gateway_started"):
                 _reap(int(rec.get("pid", 0)))
+
+
+@contextlib.contextmanager
+def plant_priority(pid: int, on: bool) -> Iterator[None]:
+    """The plant process at SCHED_FIFO for the duration (if ``on`` and allowed), then time-shared."""
+    if on:
+        with contextlib.suppress(OSError, AttributeError):
+            os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(PLANT_PRIORITY))
+    try:
+        yield
+    finally:
+        if on:
+            with contextlib.suppress(OSError, AttributeError):
+                os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
 
 
 def _reap(pid: int) -> None:
@@ -362,14 +388,19 @@ def run_once(
     *,
     name: str = "",
     idle_windows: int = IDLE_WINDOWS,
+    priority: int | None = None,
 ) -> RunResult:
-    """One controller process (``kind``: architecture or in-loop baseline) under the load."""
+    """One controller process (``kind``: architecture or in-loop baseline) under the load.
+
+    ``priority``: the engine's SCHED_FIFO priority (architecture only), and the plant process at
+    :data:`PLANT_PRIORITY` for the run, as a field device on its own hardware would be.
+    """
     t_run = time.monotonic()
     gateway_url = f"opc.tcp://127.0.0.1:{free_port()}/softdcs/"
     engine_port = free_port()
-    with stopping([]) as children:
+    with stopping([]) as children, plant_priority(plant.proc.pid, priority is not None):
         t_spawn = time.time()
-        ctrl = spawn(kind, controller_argv(kind, ctrl_cfg, plant_url, gateway_url, engine_port))
+        ctrl = spawn(kind, controller_argv(kind, ctrl_cfg, plant_url, gateway_url, engine_port, priority))
         children.append(ctrl)
         got = wait_all(ctrl, ("first_scan", "gateway_ready"), READY_TIMEOUT_S)
         ctrl.drain()
@@ -408,7 +439,15 @@ def run_once(
         in_window = [r for r in list(ctrl.lines) if t0 <= ts(r) <= t1]
         warnings = {e: sum(1 for r in in_window if r.get("event") == e) for e in WARN_EVENTS}
         overrun_ms = [float(r.get("exec_ms", 0.0)) for r in in_window if r.get("event") == "overrun"]
+    sched = events(ctrl, "scan_priority")[-1:]
+    policy = "?"
+    if sched:
+        rec = sched[0]
+        policy = f"{rec.get('policy')} {rec.get('priority')}"
+        if rec.get("error"):
+            policy += f" (real-time refused: {rec['error']})"
     return RunResult(
+        policy=policy,
         name=name or kind,
         startup_s=t_first - t_spawn,
         gateway_ready_s=t_ready - t_spawn,
@@ -471,6 +510,7 @@ def _floor_row(label: str, a: Floor | None, b: Floor | None, sec: Section) -> No
 def report(
     arch: RunResult,
     array: RunResult,
+    rt: RunResult,
     base: RunResult,
     ticks: list[tuple[float, float]],
     plant_startup_s: float,
@@ -495,6 +535,12 @@ def report(
         f" per scan; scalar: {LOOPS} items each way; {array.load.windows} windows each)"
     )
     _table(_rows(array.load, arch.load), sec)
+    sec.add(f"  {'':<40} {'real-time':>13} {'time-shared':>13} {'shared/rt':>12}")
+    sec.add(
+        f"  scheduling, architecture + array I/O under load (real-time: engine {rt.policy},"
+        f" plant SCHED_FIFO {PLANT_PRIORITY}; gateway, load and ticker time-shared)"
+    )
+    _table(_rows(rt.load, array.load), sec)
     sec.add(
         f"  {'start-up to first scan':<40} {arch.startup_s:10.2f} s  {base.startup_s:10.2f} s"
         "  (controller spawn → first_scan, Python start-up included)"
@@ -513,7 +559,7 @@ def report(
     sec.add(
         f"  load: {arch.traffic.get('items')} monitored items, Read batches of {arch.traffic.get('batch')}"
     )
-    for r in (arch, array, base):
+    for r in (arch, array, rt, base):
         cpu = ", ".join(f"{k} {v:.0f}%" for k, v in sorted(r.cpu.items()))
         sec.add(f"  CPU over the load window, {r.name}: {cpu} (of one core; {os.cpu_count()} cores)")
     sec.add("  machine floor: a process doing only the engine's sleep, same windows — p50 / p99 / max")
@@ -522,14 +568,15 @@ def report(
                floor(ticks, base.load_windows), sec)  # fmt: skip
     _floor_row("  idle (architecture | baseline)", floor(ticks, arch.idle_windows),
                floor(ticks, base.idle_windows), sec)  # fmt: skip
-    _floor_row("  under load (array I/O | —)", floor(ticks, array.load_windows), None, sec)
-    for r in (arch, array, base):
+    _floor_row("  under load (array I/O | real-time)", floor(ticks, array.load_windows),
+               floor(ticks, rt.load_windows), sec)  # fmt: skip
+    for r in (arch, array, rt, base):
         if r.warnings:
             worst = f", overrun scans took up to {max(r.overrun_exec_ms):.1f} ms" if r.overrun_exec_ms else ""
             sec.add(f"  {r.name}: in the load window {r.warnings}{worst}")
     sec.add(
         f"  plant simulator ({LOOPS} units) start-up: {plant_startup_s:.1f} s;"
-        f" runs took {arch.seconds:.0f} s, {array.seconds:.0f} s and {base.seconds:.0f} s"
+        f" runs took {arch.seconds:.0f} s, {array.seconds:.0f} s, {rt.seconds:.0f} s and {base.seconds:.0f} s"
     )
     if arch_floor is not None and (
         arch_floor.p99 > GOAL_LATENESS_P99_MS or arch_floor.max > GOAL_LATENESS_MAX_MS
@@ -552,6 +599,15 @@ def report(
         ),
         Goal("live: start-up to the first scan (architecture)", arch.startup_s, GOAL_STARTUP_S, "s"),
     ]
+    g = rt.load
+    sec.goals += [
+        Goal("live: scan lateness p99 under load (real-time, array I/O)", g.lateness_p99,
+             GOAL_LATENESS_P99_MS, "ms"),
+        Goal("live: scan lateness max under load (real-time, array I/O)", g.lateness_max,
+             GOAL_LATENESS_MAX_MS, "ms"),
+        CountGoal("live: overruns under load (real-time, array I/O)", g.overruns, GOAL_OVERRUNS, "overruns"),
+        Goal("live: plant I/O round trip p99 (real-time, array I/O)", g.io_p99, GOAL_IO_P99_MS, "ms"),
+    ]  # fmt: skip
     return sec
 
 
@@ -568,10 +624,14 @@ def run() -> Section:
         array = run_once(
             "architecture", array_cfg, plant, plant_url, name="architecture, array I/O", idle_windows=0
         )
+        rt = run_once(
+            "architecture", array_cfg, plant, plant_url, name="architecture, array I/O, real-time",
+            idle_windows=0, priority=SCAN_PRIORITY,
+        )  # fmt: skip
         base = run_once("in-loop baseline", ctrl_cfg, plant, plant_url)
         ticks = [(float(r["t"]), float(r["late_ms"])) for r in events(tick, "tick")]
         plant_startup_s = float(events(plant, "plant_ready")[0].get("startup_s", float("nan")))
-    return report(arch, array, base, ticks, plant_startup_s)
+    return report(arch, array, rt, base, ticks, plant_startup_s)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
