@@ -30,7 +30,10 @@ processes are stopped by PID.
 Aggregation over the windows: lateness p50 = median of the windows' p50; p99 = the **largest**
 window p99 (conservative: a 100-scan window's p99 is close to its maximum); max = max of the
 windows' maxima; overruns = the engine's counter at the end of the last window minus at the start of
-the first; plant I/O (PV read + MV write per scan) p99 = max of the windows' p99.
+the first; plant I/O p99 = max of the windows' p99. Plant I/O is what a scan waits for: the PV
+read's round trip (and, if the previous scan's MV write were still unanswered, the wait for it).
+The MV write is sent as the scan ends and answered while the engine sleeps; its own round trip is
+printed beside ("MV write answered after"), not hidden.
 
 **Machine floor.** Beside both runs a *ticker* process (``python -m bench.live --ticker``) does
 nothing but the engine's own sleep (:class:`runtime.engine.MonotonicClock`) on a 100 ms period and
@@ -190,6 +193,8 @@ class Figures:
     exec_p99: float
     io_p50: float
     io_p99: float
+    write_p50: float
+    write_p99: float
     overruns: int
 
 
@@ -263,7 +268,10 @@ def wait_windows(
         if len(ws) >= count:
             return ws[:count]
         if child.proc.poll() is not None:
-            raise RuntimeError(f"{child.name} exited with {child.proc.returncode} during the measurement")
+            errors = [r for r in list(child.lines) if r.get("level") in ("error", "critical")][-2:]
+            raise RuntimeError(
+                f"{child.name} exited with {child.proc.returncode} during the measurement: {errors}"
+            )
         if time.monotonic() > deadline:
             raise TimeoutError(f"{child.name}: {len(ws)} of {count} scan_stats windows within {timeout_s} s")
         time.sleep(0.1)
@@ -287,6 +295,8 @@ def aggregate(ws: list[Window], all_ws: list[Window]) -> Figures:
         exec_p99=max(col("exec_p99_ms")),
         io_p50=statistics.median(col("io_p50_ms")),
         io_p99=max(col("io_p99_ms")),
+        write_p50=statistics.median(col("write_p50_ms")),
+        write_p99=max(col("write_p99_ms")),
         overruns=int(ws[-1].rec["overruns"]) - before,
     )
 
@@ -487,8 +497,10 @@ def _rows(arch: Figures, base: Figures) -> list[tuple[str, float, float, str]]:
         ("overruns (missed cycles)", arch.overruns, base.overruns, ""),
         ("scan execution p50 (I/O included)", arch.exec_p50, base.exec_p50, "ms"),
         ("scan execution p99 (worst window)", arch.exec_p99, base.exec_p99, "ms"),
-        ("plant I/O round trip p50", arch.io_p50, base.io_p50, "ms"),
-        ("plant I/O round trip p99 (worst window)", arch.io_p99, base.io_p99, "ms"),
+        ("plant I/O a scan waits for, p50", arch.io_p50, base.io_p50, "ms"),
+        ("plant I/O a scan waits for, p99 (worst window)", arch.io_p99, base.io_p99, "ms"),
+        ("  MV write answered after, p50 (not waited)", arch.write_p50, base.write_p50, "ms"),
+        ("  MV write answered after, p99 (worst window)", arch.write_p99, base.write_p99, "ms"),
     ]
 
 
@@ -592,7 +604,7 @@ def report(
         Goal("live: scan lateness max under load (architecture)", f.lateness_max, GOAL_LATENESS_MAX_MS, "ms"),
         CountGoal("live: overruns under load (architecture)", f.overruns, GOAL_OVERRUNS, "overruns"),
         Goal(
-            "live: plant I/O round trip p99 (architecture, array I/O)",
+            "live: plant I/O per scan p99 (architecture, array I/O)",
             array.load.io_p99,
             GOAL_IO_P99_MS,
             "ms",
@@ -606,7 +618,7 @@ def report(
         Goal("live: scan lateness max under load (real-time, array I/O)", g.lateness_max,
              GOAL_LATENESS_MAX_MS, "ms"),
         CountGoal("live: overruns under load (real-time, array I/O)", g.overruns, GOAL_OVERRUNS, "overruns"),
-        Goal("live: plant I/O round trip p99 (real-time, array I/O)", g.io_p99, GOAL_IO_P99_MS, "ms"),
+        Goal("live: plant I/O per scan p99 (real-time, array I/O)", g.io_p99, GOAL_IO_P99_MS, "ms"),
     ]  # fmt: skip
     return sec
 

@@ -204,6 +204,8 @@ class OpcUaPlantIO:
                 _write_value(self._step_id, ua.Variant(self._step, ua.VariantType.UInt32))
             )
         try:
+            # wait_for, not an asyncio.timeout scope: asyncua can end a cancelled request with a
+            # CancelledError subclass, which wait_for turns into TimeoutError and a scope does not.
             results = await asyncio.wait_for(self._client.uaclient.write(params), self.timeout_s)
         except (TimeoutError, OSError, ua.UaError, ConnectionError) as exc:
             self._fail(exc)
@@ -553,6 +555,10 @@ class ScanStats:
     io_time: collections.deque[float] = dataclasses.field(
         default_factory=lambda: collections.deque(maxlen=WINDOW)
     )
+    # The MV write from sending to its answer, which the scan does not wait for (see run()).
+    write_time: collections.deque[float] = dataclasses.field(
+        default_factory=lambda: collections.deque(maxlen=WINDOW)
+    )
     scans: int = 0
     overruns: int = 0
     consecutive_overruns: int = 0
@@ -589,6 +595,7 @@ class ScanEngine:
             f"{lp.tag}.mv_path": (math.nan, status.BAD_WAITING_FOR_INITIAL_DATA) for lp in cfg.loops
         }
         self._last: dict[str, tuple[Any, ...]] = {}
+        self._write: asyncio.Task[dict[str, int]] | None = None
 
     async def run(self, stop: asyncio.Event, max_scans: int | None = None) -> None:
         """Scan until ``stop`` is set (or ``max_scans`` scans)."""
@@ -600,14 +607,17 @@ class ScanEngine:
             start = clock.now()
             stats.lateness.append(max(0.0, start - deadline))
             stats.last_scan_unix = time.time()
+            # The previous scan's MV write has normally been answered during the sleep; waiting
+            # for it here (bounded by its own timeout) keeps write-then-read order for any plant.
+            await self._settle_write()
             reads = await self.io.read()
             reads.update(self._path)
             t_io = clock.now() - start
             writes = self.executor.scan(reads)
             t_exec_start = clock.now()
-            results = await self.io.write(writes)
-            for ch, code in results.items():
-                self._path[ch + "_path"] = (math.nan, code)
+            # Sent as the scan ends, answered while the engine sleeps: a scan waits for one round
+            # trip, not two. Its statuses reach the loops at the next scan, as they did before.
+            self._write = asyncio.create_task(self._timed_write(writes), name="plant-write")
             stats.io_time.append(t_io + (clock.now() - t_exec_start))
             stats.scans += 1
             if stats.scans == 1:
@@ -630,6 +640,21 @@ class ScanEngine:
             else:
                 stats.consecutive_overruns = 0
             await clock.sleep_until(deadline)
+        await self._settle_write()
+
+    async def _timed_write(self, writes: dict[str, float]) -> dict[str, int]:
+        t0 = self.clock.now()
+        try:
+            return await self.io.write(writes)
+        finally:
+            self.stats.write_time.append(self.clock.now() - t0)
+
+    async def _settle_write(self) -> None:
+        """Take the statuses of the MV write in flight (if any) into the loops' output path."""
+        task, self._write = self._write, None
+        if task is not None:
+            for ch, code in (await task).items():
+                self._path[ch + "_path"] = (math.nan, code)
 
     def _log_stats(self) -> None:
         """One line per STATS_EVERY scans: the figures of those scans (benchmarks read these)."""
@@ -640,6 +665,7 @@ class ScanEngine:
             return np.fromiter(list(d)[-n:], float) * 1e3
 
         late, ex, io = recent(s.lateness), recent(s.exec_time), recent(s.io_time)
+        wr = recent(s.write_time) if s.write_time else np.zeros(1)
         log.info(
             "scan_stats",
             scans=s.scans,
@@ -651,6 +677,8 @@ class ScanEngine:
             exec_p99_ms=round(float(np.percentile(ex, 99)), 3),
             io_p50_ms=round(float(np.percentile(io, 50)), 3),
             io_p99_ms=round(float(np.percentile(io, 99)), 3),
+            write_p50_ms=round(float(np.percentile(wr, 50)), 3),
+            write_p99_ms=round(float(np.percentile(wr, 99)), 3),
         )
 
     def _trip_watchdog(self) -> None:
@@ -731,7 +759,7 @@ def diagnostics(
         ),
         (d("EXEC_MAX_MS", "real", "scan execution time max", "ms"), lambda: e().stats.max_ms("exec_time")),
         (
-            d("PLANT_IO_P99_MS", "real", "plant read + write time p99", "ms"),
+            d("PLANT_IO_P99_MS", "real", "time a scan waits on plant I/O, p99", "ms"),
             lambda: e().stats.pct_ms("io_time", 99),
         ),
         (d("OVERRUNS", "int", "missed scan cycles"), lambda: e().stats.overruns),

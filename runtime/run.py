@@ -69,7 +69,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"softdcs: configuration error\n{exc}", file=sys.stderr)
         return EXIT_CONFIG
-    asyncio.run(_main(cfg, Path(args.config).resolve().parent))
+    try:
+        asyncio.run(_main(cfg, Path(args.config).resolve().parent))
+    except Exception:
+        # A bug, not bad data: say so in the log stream operators and supervisors read, then exit.
+        structlog.get_logger("softdcs.run").exception("engine_crashed")
+        return 1
     return 0
 
 

@@ -190,3 +190,27 @@ def test_diagnostics_tags_read_the_engine() -> None:
     assert rows["Diagnostics/SCAN_PERIOD_S"] == 1.0
     assert rows["Diagnostics/PLANT_LINK"] is True
     assert rows["Diagnostics/LATENESS_MAX_MS"] == 0.0
+
+
+def test_mv_write_is_answered_before_the_next_read_and_before_run_returns() -> None:
+    """The write is not waited for inside its scan, yet the plant sees write k before read k+1."""
+    _, _, _, plant, engine, _ = setup()
+    calls: list[str] = []
+    read, write = plant.read, plant.write
+
+    async def traced_read() -> dict[str, tuple[float, int]]:
+        calls.append("read")
+        return await read()
+
+    async def traced_write(values: Mapping[str, float]) -> dict[str, int]:
+        calls.append("write")
+        await asyncio.sleep(0)  # an answer that takes a loop turn, as a real one does
+        result = await write(values)
+        calls.append("answered")
+        return result
+
+    plant.read, plant.write = traced_read, traced_write  # type: ignore[method-assign]
+    run(engine, 6)
+    assert calls == ["read", "write", "answered"] * 6
+    assert len(plant.writes) == 6
+    assert len(engine.stats.write_time) == 6
