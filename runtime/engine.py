@@ -5,7 +5,8 @@
     ┌──────────────── engine process (this module) ────────────────┐
     │  ScanEngine.run: every period, on absolute monotonic deadlines │
     │    read PVs ─► Executor.scan ─► write MVs ─► publish tags      │
-    │    (OpcUaPlantIO, one batched read and one batched write)      │
+    │    (OpcUaPlantIO, one batched read and one batched write; the  │
+    │    write is answered while the engine sleeps)                  │
     │  GatewayLink: loopback TCP server; validates operator writes,  │
     │    queues them as commands for the next scan                   │
     │  GatewaySupervisor: runs the gateway process, restarts it      │

@@ -204,7 +204,10 @@ def test_mv_write_is_answered_before_the_next_read_and_before_run_returns() -> N
 
     async def traced_write(values: Mapping[str, float]) -> dict[str, int]:
         calls.append("write")
-        await asyncio.sleep(0)  # an answer that takes a loop turn, as a real one does
+        # The answer arrives on a later turn of the event loop, as a real one does.
+        answer = asyncio.get_running_loop().create_future()
+        asyncio.get_running_loop().call_soon(answer.set_result, None)
+        await answer
         result = await write(values)
         calls.append("answered")
         return result
