@@ -119,7 +119,10 @@ class ControllerConfig(Strict):
         None,
         ge=1,
         le=99,
-        description="SCHED_FIFO priority of the engine process (needs CAP_SYS_NICE); none = time-shared",
+        description=(
+            "SCHED_FIFO priority of the engine process (needs CAP_SYS_NICE or RLIMIT_RTPRIO);"
+            " none = time-shared"
+        ),
     )
     loops: list[LiveLoop] = Field(min_length=1)
     plant: PlantLink
