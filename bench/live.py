@@ -17,7 +17,7 @@ period: scan_period_s 1 at time_scale 10, against a 50-unit plant simulator samp
 - **in-loop baseline**: ``python -m bench.inloop`` — the same :func:`runtime.engine.serve` with the
   gateway running inside the engine's event loop, the configuration §1 measured and rejected.
 
-The plant simulator (``softdcs plant``) is started once, as the field device both runs talk to. Each
+The plant simulator (``softdcs plant``) is started once, as the field device every run talks to. Each
 run starts the controller as a process on free loopback ports; start-up is the time from spawning the
 controller to its ``first_scan`` log line (Python start-up and imports included, as an operator
 restarting a node sees it). After ``IDLE_WINDOWS`` windows without clients, ``python -m
@@ -35,7 +35,7 @@ read's round trip (and, if the previous scan's MV write were still unanswered, t
 The MV write is sent as the scan ends and answered while the engine sleeps; its own round trip is
 printed beside ("MV write answered after"), not hidden.
 
-**Machine floor.** Beside both runs a *ticker* process (``python -m bench.live --ticker``) does
+**Machine floor.** Beside the runs a *ticker* process (``python -m bench.live --ticker``) does
 nothing but the engine's own sleep (:class:`runtime.engine.MonotonicClock`) on a 100 ms period and
 logs how late each wake-up is. Aggregated over the same windows the same way, it is what the
 machine's timers and scheduler give an idle process: scan lateness cannot be judged below it. CPU of
@@ -225,6 +225,7 @@ class RunResult:
     overrun_exec_ms: list[float]
     seconds: float
     policy: str = ""  # the engine's scheduling, from its scan_priority log line
+    plant_policy: str = ""  # the plant process's scheduling during the run
 
 
 def ts(rec: dict[str, Any]) -> float:
@@ -352,13 +353,20 @@ def stopping(children: list[Child]) -> Iterator[list[Child]]:
 
 
 @contextlib.contextmanager
-def plant_priority(pid: int, on: bool) -> Iterator[None]:
-    """The plant process at SCHED_FIFO for the duration (if ``on`` and allowed), then time-shared."""
+def plant_priority(pid: int, on: bool) -> Iterator[list[str]]:
+    """The plant process at SCHED_FIFO for the duration (if ``on``), then time-shared.
+
+    Yields a one-item list: the plant's scheduling as obtained, for the report to print.
+    """
+    got = ["SCHED_OTHER"]
     if on:
-        with contextlib.suppress(OSError, AttributeError):
+        try:
             os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(PLANT_PRIORITY))
+            got[0] = f"SCHED_FIFO {PLANT_PRIORITY}"
+        except (OSError, AttributeError) as exc:
+            got[0] = f"SCHED_OTHER (real-time refused: {exc})"
     try:
-        yield
+        yield got
     finally:
         if on:
             with contextlib.suppress(OSError, AttributeError):
@@ -408,7 +416,7 @@ def run_once(
     t_run = time.monotonic()
     gateway_url = f"opc.tcp://127.0.0.1:{free_port()}/softdcs/"
     engine_port = free_port()
-    with stopping([]) as children, plant_priority(plant.proc.pid, priority is not None):
+    with stopping([]) as children, plant_priority(plant.proc.pid, priority is not None) as plant_sched:
         t_spawn = time.time()
         ctrl = spawn(kind, controller_argv(kind, ctrl_cfg, plant_url, gateway_url, engine_port, priority))
         children.append(ctrl)
@@ -458,6 +466,7 @@ def run_once(
             policy += f" (real-time refused: {rec['error']})"
     return RunResult(
         policy=policy,
+        plant_policy=plant_sched[0],
         name=name or kind,
         startup_s=t_first - t_spawn,
         gateway_ready_s=t_ready - t_spawn,
@@ -550,7 +559,7 @@ def report(
     sec.add(f"  {'':<40} {'real-time':>13} {'time-shared':>13} {'shared/rt':>12}")
     sec.add(
         f"  scheduling, architecture + array I/O under load (real-time: engine {rt.policy},"
-        f" plant SCHED_FIFO {PLANT_PRIORITY}; gateway, load and ticker time-shared)"
+        f" plant {rt.plant_policy}; gateway, load and ticker time-shared)"
     )
     _table(_rows(rt.load, array.load), sec)
     sec.add(

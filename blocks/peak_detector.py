@@ -109,7 +109,7 @@ class PeakDetectorState:
     yhat_hist: deque[float]
     sp_last: float = math.nan
     noise_var: float = 0.0
-    noise: float = 0.0
+    noise: float = 0.0  # sqrt(noise_var), updated with it: read every scan, changed rarely
     active: bool = False
     k: int = 0
     direction: int = 1
