@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from blocks.predictive_check import TransientRecord
+
 Weights = tuple[float, float, int]
 """(a, b, n)."""
 
@@ -23,7 +25,7 @@ class PendingCheck:
     before: Weights
 
 
-IDLE, WAITING, UPDATED, CONVERGED, FROZEN, ROLLED_BACK, DISABLED = range(7)
+IDLE, WAITING, UPDATED, CONVERGED, FROZEN, ROLLED_BACK, DISABLED, DECLINED = range(8)
 STATES: dict[int, str] = {
     IDLE: "idle",
     WAITING: "waiting-for-peak",
@@ -32,6 +34,7 @@ STATES: dict[int, str] = {
     FROZEN: "frozen",
     ROLLED_BACK: "rolled-back",
     DISABLED: "disabled",
+    DECLINED: "declined",
 }
 (
     R_NONE,
@@ -45,7 +48,12 @@ STATES: dict[int, str] = {
     R_OVERSHOOT_OK,
     R_RESET,
     R_DEAD_TIME_SHORT,
-) = range(11)
+    R_CONTRADICTORY,
+    R_FORECAST_WORSE,
+    R_UNPREDICTABLE,
+    R_UNCONFIRMED,
+    R_INCONSISTENT,
+) = range(16)
 REASONS: dict[int, str] = {
     R_NONE: "",
     R_NOT_AUTO: "loop not in AUTO",
@@ -58,6 +66,11 @@ REASONS: dict[int, str] = {
     R_OVERSHOOT_OK: "overshoot within the accepted limit",
     R_RESET: "weights reset",
     R_DEAD_TIME_SHORT: "model dead time too short: lengthen it by dead_time_hint samples",
+    R_CONTRADICTORY: "update would raise the loop gain while the loop overshoots: declined",
+    R_FORECAST_WORSE: "update forecast no better on the model identified from the transient: declined",
+    R_UNPREDICTABLE: "no model identified from the transient reproduces it: update declined",
+    R_UNCONFIRMED: "update found: waits for the next transient to confirm it",
+    R_INCONSISTENT: "two transients disagree on the update: declined",
 }
 
 
@@ -88,6 +101,18 @@ class WeightUpdaterState:
     ever_updated: bool = False
     pending: tuple[PendingCheck, ...] = field(default_factory=tuple)
     last_good: Weights = (1.0, 1.0, 0)
+    # The predictive check: the record, the proposal judged online, and what it last found.
+    record: TransientRecord | None = None
+    unconfirmed: Weights | None = None
+    """A staged update found by one transient, waiting for the next to agree."""
+    judged: Weights | None = None
+    declined_count: int = 0
+    forecast_ratio: float = math.nan
+    """Forecast IAE with the candidate over forecast IAE without it, at the last judgement."""
+    model_k: float = math.nan
+    model_tau_s: float = math.nan
+    model_theta_s: float = math.nan
+    model_nrmse: float = math.nan
 
 
 def replace(st: WeightUpdaterState, **changes: object) -> WeightUpdaterState:

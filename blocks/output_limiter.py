@@ -64,6 +64,7 @@ class OutputLimiter:
         Port("out", "real", doc="output to the plant"),
         Port("out_status", "status", doc="quality of out", diagnostic=True),
         Port("limited", "bool", doc="a limit acted", diagnostic=True),
+        Port("sent", "real", doc="out of the previous scan (what the plant was sent)", next_scan=True),
     )
     _ALL: ClassVar[tuple[str, ...]] = tuple(p.name for p in INPUTS)
     FEEDTHROUGH: ClassVar[dict[str, tuple[str, ...]]] = {"out": _ALL, "out_status": _ALL, "limited": _ALL}
@@ -83,7 +84,7 @@ class OutputLimiter:
         if not math.isfinite(x):
             # A non-finite request is a bug upstream; hold the last good output rather than pass it on.
             held = last if math.isfinite(last) else 0.0
-            return {"out": held, "out_status": status.BAD, "limited": True}, state
+            return {"out": held, "out_status": status.BAD, "limited": True, "sent": held}, state
         if not math.isfinite(last):
             last = x
         r_up = float(inputs["rate_up"])
@@ -93,4 +94,4 @@ class OutputLimiter:
         out, limited = limit_move(x, last, float(inputs["hi"]), float(inputs["lo"]), up, dn)
         st = status.GOOD_CLAMPED if limited else status.GOOD
         state.last = out
-        return {"out": out, "out_status": st, "limited": limited}, state
+        return {"out": out, "out_status": st, "limited": limited, "sent": out}, state

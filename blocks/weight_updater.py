@@ -73,11 +73,14 @@ from typing import ClassVar
 from blocks import status
 from blocks.adapt_state import (
     CONVERGED,
+    DECLINED,
     DISABLED,
     FROZEN,
     IDLE,
+    R_CONTRADICTORY,
     R_DEAD_TIME_SHORT,
     R_DIVERGING,
+    R_FORECAST_WORSE,
     R_LIMITED,
     R_NONE,
     R_NOT_AUTO,
@@ -86,6 +89,7 @@ from blocks.adapt_state import (
     R_PV_BAD,
     R_RESET,
     R_SUPERIMPOSED,
+    R_UNPREDICTABLE,
     R_WORSE,
     REASONS,
     ROLLED_BACK,
@@ -98,18 +102,23 @@ from blocks.adapt_state import (
     replace,
 )
 from blocks.base import Inputs, Outputs, Port
+from blocks.predictive_check import PredictiveCheck
+from blocks.update_gate import UpdateGate
 from blocks.update_guard import UpdateGuard
 from blocks.weight_estimator import WeightEstimator
 
 __all__ = [
     "CONVERGED",
+    "DECLINED",
     "DISABLED",
     "FROZEN",
     "IDLE",
     "REASONS",
     "ROLLED_BACK",
+    "R_CONTRADICTORY",
     "R_DEAD_TIME_SHORT",
     "R_DIVERGING",
+    "R_FORECAST_WORSE",
     "R_LIMITED",
     "R_NONE",
     "R_NOT_AUTO",
@@ -118,6 +127,7 @@ __all__ = [
     "R_PV_BAD",
     "R_RESET",
     "R_SUPERIMPOSED",
+    "R_UNPREDICTABLE",
     "R_WORSE",
     "STATES",
     "UPDATED",
@@ -145,6 +155,10 @@ class WeightUpdater:
     guard_overshoot : allowed growth of overshoot (fraction of |Δr|) before a rollback.
     guard_iae : allowed relative growth of IAE before a rollback.
     a_init, b_init, n_init : weights at start (e.g. restored from retain).
+    check : the predictive check (:mod:`blocks.predictive_check`); None: consistency test only.
+    ts_s : scan period (the identified dead time is reported in seconds).
+    confirm : a staged update waits for the next complete transient to agree (the loop template
+        turns this on: ``AwoConfig.confirm``).
     """
 
     INPUTS: ClassVar[tuple[Port, ...]] = (
@@ -171,6 +185,14 @@ class WeightUpdater:
         Port("freeze", "bool", default=False, doc="FreezeAdaptation (pulse)", pulse=True),
         Port("reset", "bool", default=False, doc="ResetWeights (pulse)", pulse=True),
         Port("rearm", "bool", default=False, doc="re-arm adaptation (pulse)", pulse=True),
+        Port("u", "real", default=0.0, doc="DMC output (the predictive check's record)"),
+        Port("pv", "real", default=0.0, doc="PV (the predictive check's record)"),
+        Port("sp", "real", default=0.0, doc="working setpoint (the predictive check's record)"),
+        Port("mv_prev", "real", default=0.0, doc="plant output of the previous scan"),
+        Port("out_hi_lim", "real", default=math.inf, doc="OUT_HI_LIM, plant units"),
+        Port("out_lo_lim", "real", default=-math.inf, doc="OUT_LO_LIM, plant units"),
+        Port("out_rate_up", "real", "1/s", 0.0, "OUT_RATE_UP, 0 = none"),
+        Port("out_rate_dn", "real", "1/s", 0.0, "OUT_RATE_DN, 0 = none"),
     )
     OUTPUTS: ClassVar[tuple[Port, ...]] = (
         Port("a", "real", doc="gain weight"),
@@ -182,6 +204,12 @@ class WeightUpdater:
         Port("a_ratio", "real", doc="last a ratio", diagnostic=True),
         Port("b_ratio", "real", doc="last b ratio", diagnostic=True),
         Port("dead_time_hint", "int", doc="samples to add to the model dead time", diagnostic=True),
+        Port("declined_count", "int", doc="updates declined", diagnostic=True),
+        Port("forecast_ratio", "real", doc="forecast IAE with / without the last candidate", diagnostic=True),
+        Port("model_k", "real", doc="identified plant gain, last transient", diagnostic=True),
+        Port("model_tau_s", "real", "s", doc="identified time constant", diagnostic=True),
+        Port("model_theta_s", "real", "s", doc="identified dead time", diagnostic=True),
+        Port("model_nrmse", "real", doc="identified model's RMS error / PV spread", diagnostic=True),
     )
     _ALL: ClassVar[tuple[str, ...]] = tuple(p.name for p in INPUTS)
     FEEDTHROUGH: ClassVar[dict[str, tuple[str, ...]]] = dict.fromkeys((p.name for p in OUTPUTS), _ALL)
@@ -203,6 +231,9 @@ class WeightUpdater:
         a_init: float = 1.0,
         b_init: float = 1.0,
         n_init: int = 0,
+        check: PredictiveCheck | None = None,
+        ts_s: float = 1.0,
+        confirm: bool = False,
     ) -> None:
         if not 0.0 < a_lo <= a_init <= a_hi:
             raise ValueError(f"need 0 < a_lo ≤ a_init ≤ a_hi, got {a_lo}, {a_init}, {a_hi}")
@@ -233,6 +264,7 @@ class WeightUpdater:
             self.converge_tol,
         )
         self._guard = UpdateGuard(self.overshoot_limit, self.guard_overshoot, self.guard_iae)
+        self._gate = UpdateGate(check, self.overshoot_limit, float(ts_s), bool(confirm))
         self.init: Weights = (float(a_init), float(b_init), int(n_init))
 
     def initial_state(self) -> WeightUpdaterState:
@@ -247,6 +279,7 @@ class WeightUpdater:
             st = self._command(st, inputs)
         if not inputs["adapt_enable"]:
             return self._disable(st)
+        self._gate.record(st, inputs)
         if st.adapt_state == DISABLED:
             st = replace(st, adapt_state=IDLE)
         latched = st.adapt_state == ROLLED_BACK or (st.adapt_state == FROZEN and st.reason == R_OPERATOR)
@@ -316,6 +349,9 @@ class WeightUpdater:
         if st.staged is not None:
             a, b, n = st.staged
             st = replace(st, a=a, b=b, n=n, staged=None)
+        self._gate.mark_start(st)
+        if st.adapt_state == CONVERGED:
+            st.unconfirmed = None
         if latched:
             return st
         learning = valid and st.adapt_state != CONVERGED and inhibit == R_NONE and not st.pending
@@ -337,24 +373,17 @@ class WeightUpdater:
     def _learn(self, st: WeightUpdaterState, inputs: Inputs) -> WeightUpdaterState:
         """A scan of a measured transient: new evidence revises the proposal.
 
-        A proposal applies online as soon as the transient is going badly (overshoot beyond the
-        limit, or the error envelope growing); otherwise it is staged when the transient ends.
+        A proposal applies online when the transient is going badly (overshoot beyond the limit,
+        or the error envelope growing) and the gate lets it (:meth:`UpdateGate.online`: it can
+        still help); otherwise it is decided when the transient ends.
         """
         if inputs["onsets"] or inputs["first_peak"] or inputs["second_peak"]:
             self._estimator.propose(st, inputs)
-            if not st.learning or st.proposal is None:
-                return st
-            going_badly = float(inputs["overshoot"]) > self.overshoot_limit or bool(inputs["diverging"])
-            if st.online or going_badly:
-                st = self._apply(replace(st, online=True), now=True)
+        if not st.learning or st.proposal is None or st.proposal == st.judged:
             return st
-        # Most scans of a transient: nothing new measured, only the "going badly" test.
-        if (
-            st.learning
-            and st.proposal is not None
-            and not st.online
-            and (float(inputs["overshoot"]) > self.overshoot_limit or inputs["diverging"])
-        ):
+        # Most scans of a transient end here or at the "going badly" test.
+        going_badly = float(inputs["overshoot"]) > self.overshoot_limit or bool(inputs["diverging"])
+        if going_badly and self._gate.online(st, inputs):
             st.online = True
             return self._apply(st, now=True)
         return st
@@ -387,10 +416,15 @@ class WeightUpdater:
             a_new, _, n_new = st.proposal
             if complete and overshoot <= self.overshoot_limit and a_new <= st.a and n_new == st.n:
                 # Nothing to gain: the overshoot is acceptable and the proposal only lowers the gain.
-                st = replace(st, proposal=None, learning=False, measured=False)
+                st = replace(st, proposal=None, unconfirmed=None, learning=False, measured=False)
                 return replace(st, adapt_state=CONVERGED, reason=R_OVERSHOOT_OK)
             # Staged for the next setpoint change: this transient stays the guard's clean baseline.
-            st = self._apply(st, now=False)
+            if self._gate.staged(st, inputs) and self._gate.confirmed(st):
+                st = self._apply(st, now=False)
+        elif complete:
+            # A complete transient that found nothing to change does not confirm an update.
+            st.unconfirmed = None
+            self._gate.identify(st)
         if complete and self._guard.judge(st, int(inputs["direction"]), overshoot, float(inputs["iae"])):
             return st
         last_good = st.pending[0].before if st.pending else self._weights(st)
@@ -452,4 +486,10 @@ class WeightUpdater:
             "a_ratio": st.a_ratio,
             "b_ratio": st.b_ratio,
             "dead_time_hint": st.dead_time_hint,
+            "declined_count": st.declined_count,
+            "forecast_ratio": st.forecast_ratio,
+            "model_k": st.model_k,
+            "model_tau_s": st.model_tau_s,
+            "model_theta_s": st.model_theta_s,
+            "model_nrmse": st.model_nrmse,
         }

@@ -39,6 +39,9 @@ class AwoParams:
     second_peak_min: float = 0.15
     second_peak_window: float = 0.5
     noise_factor: float = 4.0
+    predictive: bool = True
+    confirm: bool = True
+    replay_tol: float = 0.08
 
 
 @dataclass(frozen=True)

@@ -147,6 +147,11 @@ class AwoConfig(Strict):
     second_peak_min: float = Field(0.15, gt=0.0, lt=1.0)
     second_peak_window: float = Field(0.5, gt=0.0, le=1.0)
     noise_factor: float = Field(4.0, ge=0.0)
+    predictive: bool = True
+    confirm: bool = True
+    """A staged update waits for the next complete transient to agree."""
+    """Try every update on a model of the transient before applying it (blocks.predictive_check)."""
+    replay_tol: float = Field(0.08, gt=0.0, le=1.0)
 
     @model_validator(mode="after")
     def _bounds(self) -> AwoConfig:

@@ -843,44 +843,74 @@ class Driver:
 def test_weight_a_update_is_multiplicative_and_clamped(
     a_init: float, y1: float, yhat1: float, a_new: float
 ) -> None:
-    """a ← clamp(a·clamp(ŷ′₁/y′₁, 1 ± max_step), a_lo, a_hi), at once when the transient goes badly."""
+    """a ← clamp(a·clamp(ŷ′₁/y′₁, 1 ± max_step), a_lo, a_hi): a lowering update at once when the
+    transient goes badly; a raising one (a sluggish loop, no overshoot) staged for the next change."""
     d = Driver(WeightUpdater(a_init=a_init))
     d.change()
     d.quiet()
-    out = d.peak(y1, yhat1, overshoot=0.2)
+    lowers = yhat1 < y1
+    out = d.peak(y1, yhat1, overshoot=0.2 if lowers else 0.0)
+    if not lowers:
+        d.quiet()
+        d.done(overshoot=0.0, iae=10.0)
+        out = d.change()
     assert out["a"] == pytest.approx(a_new, rel=1e-12)
     assert out["a_ratio"] == pytest.approx(yhat1 / y1, rel=1e-12)
-    assert out["adapt_state"] == wu.UPDATED
     assert out["update_count"] == 1
 
 
 def test_weight_update_applied_when_transient_turns_bad_after_peak() -> None:
-    """A staged proposal applies at once on the first later scan whose running overshoot exceeds the limit."""
+    """A proposal waits; it applies at once on the first later scan whose overshoot exceeds the limit."""
     d = Driver(WeightUpdater(overshoot_limit=0.05))
     d.change()
-    d.peak(1.0, 1.5, overshoot=0.01)
+    d.peak(1.5, 1.0, overshoot=0.01)
     assert d.scan(valid=True, overshoot=0.05)["a"] == 1.0
     out = d.scan(valid=True, overshoot=0.06)
-    assert (out["a"], out["adapt_state"]) == (1.5, wu.UPDATED)
+    assert (out["a"], out["adapt_state"]) == (pytest.approx(1.0 / 1.5), wu.UPDATED)
 
 
-@pytest.mark.parametrize(
-    ("overshoot", "at_once"),
-    [(0.0, False), (0.05, False), (0.0501, True), (0.3, True)],
-)
-def test_weight_update_staged_or_at_once(overshoot: float, at_once: bool) -> None:
-    """Overshoot ≤ overshoot_limit stages the update for the next sp change; beyond it, it applies at once."""
+@pytest.mark.parametrize("overshoot", [0.0, 0.05])
+def test_weight_update_raising_staged_within_the_limit(overshoot: float) -> None:
+    """A sluggish loop's update (a up) within the overshoot limit is staged for the next sp change."""
     d = Driver(WeightUpdater(overshoot_limit=0.05))
     d.change()
     d.quiet()
-    out = d.peak(1.0, 1.5, overshoot=overshoot)  # a sluggish loop: a_ratio > 1
-    assert out["a"] == (1.5 if at_once else 1.0)
-    d.quiet(overshoot=overshoot)  # the detector's running overshoot
-    out = d.done(overshoot=overshoot, iae=10.0)
-    assert out["a"] == (1.5 if at_once else 1.0)
+    assert d.peak(1.0, 1.5, overshoot=overshoot)["a"] == 1.0
+    d.quiet(overshoot=overshoot)
+    assert d.done(overshoot=overshoot, iae=10.0)["a"] == 1.0
     d.quiet()
-    assert d.out["a"] == (1.5 if at_once else 1.0)
+    assert d.out["a"] == 1.0
     assert d.change()["a"] == 1.5
+
+
+@pytest.mark.parametrize("overshoot", [0.0501, 0.3])
+def test_weight_update_lowering_at_once_beyond_the_limit(overshoot: float) -> None:
+    """An aggressive loop's update (a down) beyond the overshoot limit applies at once."""
+    d = Driver(WeightUpdater(overshoot_limit=0.05))
+    d.change()
+    d.quiet()
+    assert d.peak(1.5, 1.0, overshoot=overshoot)["a"] == pytest.approx(1.0 / 1.5)
+    assert d.out["adapt_state"] == wu.UPDATED
+
+
+@pytest.mark.parametrize("at_peak", [True, False])
+def test_weight_update_raising_while_overshooting_is_declined(at_peak: bool) -> None:
+    """Raising the loop gain while the loop overshoots beyond the limit contradicts the evidence:
+    declined (state, reason, count), the weights unchanged — online, or at the transient's end —
+    and the next transient is learned from again."""
+    d = Driver(WeightUpdater(overshoot_limit=0.05))
+    d.change()
+    d.quiet()
+    out = d.peak(1.0, 1.5, overshoot=0.2 if at_peak else 0.0)
+    if at_peak:
+        assert (out["adapt_state"], out["reason"]) == (wu.DECLINED, wu.R_CONTRADICTORY)
+    d.quiet(overshoot=0.2)
+    out = d.done(overshoot=0.2, iae=10.0)
+    assert (out["a"], out["adapt_state"], out["reason"]) == (1.0, wu.DECLINED, wu.R_CONTRADICTORY)
+    assert (out["declined_count"], out["update_count"]) == (1, 0)
+    assert d.change()["a"] == 1.0
+    d.quiet()
+    assert d.peak(1.5, 1.0, overshoot=0.2)["a"] == pytest.approx(1.0 / 1.5)
 
 
 def test_weight_nothing_to_gain_stops_adaptation() -> None:

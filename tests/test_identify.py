@@ -23,7 +23,13 @@ from runtime.studies.study import model_k_theta
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "configs" / "scenarios"
 FILES = sorted([*PAPER_DIR.glob("*.yaml"), *SCENARIOS.glob("*.yaml")])
-FOPDT = [f for f in FILES if isinstance(load_scenario(f).plant.model, FopdtPlant)]
+# A FOPDT plant behind a static input nonlinearity (the dead-zone scenario) is not a FOPDT.
+FOPDT = [
+    f
+    for f in FILES
+    if isinstance(load_scenario(f).plant.model, FopdtPlant)
+    and load_scenario(f).plant.input_nonlinearity is None
+]
 
 
 def _quiet(cfg: ScenarioConfig) -> ScenarioConfig:
@@ -47,6 +53,11 @@ def _identified(path: Path, noise: bool) -> tuple[Identified, FopdtPlant, float]
 @pytest.mark.parametrize("path", FOPDT, ids=[f.stem for f in FOPDT])
 def test_the_identified_model_is_the_plant(path: Path, noise: bool) -> None:
     found, plant, ts = _identified(path, noise)
+    if plant.tau_s > 800.0:
+        # integrating_slow: τ = 1000 s against 800 s transients: only K/τ can be seen, so no
+        # suggestion is made (a gain 40 % off would be worse than none).
+        assert not found.ok and "integrating-like" in found.refused
+        return
     tol = 0.20 if noise else 0.10
     assert found.ok, found.refused
     assert found.k == pytest.approx(plant.k, rel=tol)

@@ -289,7 +289,14 @@ def _drive_loop(
         mv = ex.scan({"L.pv": (y, status.GOOD)})["L.mv"]
         plant.advance(mv)
         rows.append(
-            (y, mv, ex.output("L_weights", "a"), ex.output("L_weights", "n"), ex.output("L_dmc", "out"))
+            (
+                y,
+                mv,
+                ex.output("L_weights", "a"),
+                ex.output("L_weights", "n"),
+                ex.output("L_dmc", "out"),
+                ex.output("L_weights", "update_count") + ex.output("L_weights", "declined_count"),
+            )
         )
     return rows
 
@@ -307,7 +314,7 @@ def test_loop_split_run_with_snapshot_equals_one_run(steps: list[tuple[float, fl
         sps.append(sps[-1] + sign * size)
     schedule = {10 + 110 * i: sp for i, sp in enumerate(sps)}
     whole = _drive_loop(_loop_executor(), LagPlant(1.4, 15.0, 4), schedule, range(n))
-    assert any(row[2] != 1.0 for row in whole)  # the adaptive layer acted within the run
+    assert whole[-1][5] > 0  # the adaptive layer decided within the run: an update made or declined
 
     ex = _loop_executor()
     plant = LagPlant(1.4, 15.0, 4)

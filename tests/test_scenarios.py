@@ -20,10 +20,15 @@ def study(name: str) -> Study:
 
 
 def test_there_are_own_scenarios() -> None:
-    """Structural mismatch, dead time off both ways and gain errors are all covered."""
-    assert {"structural_sopdt", "structural_fast", "dead_time_over", "dead_time_under", "gain_over"} <= set(
-        NAMES
-    )
+    """Structural mismatch of every kind the issue names, dead time off both ways, gain errors, noise
+    and a disturbance inside a transient are all covered; each file says why it is there."""
+    assert {
+        "structural_sopdt", "structural_fast", "sopdt_gain_up", "sopdt_gain_down", "lag_behind_deadtime",
+        "deadtime_behind_lag", "inverse_response", "integrating_slow", "input_dead_band", "sopdt_noisy",
+        "disturbance_in_transient", "dead_time_over", "dead_time_under", "gain_over",
+    } <= set(NAMES)  # fmt: skip
+    for name in NAMES:
+        assert (SCENARIOS / f"{name}.yaml").read_text().startswith("#"), name
 
 
 LIMIT_PCT = 5.0  # the accepted overshoot (AwoConfig.overshoot_limit)
@@ -46,27 +51,20 @@ def test_awo_never_ends_worse_than_plain_dmc(name: str) -> None:
         assert awo["iae"] <= dmc["iae"] * 1.05 + 0.05
 
 
-def test_structural_mismatch_is_rolled_back() -> None:
-    """A second-order plant behind an FOPDT model misleads the slope ratio: the guard rolls it back."""
-    run = study("structural_sopdt").summary["runs"]["awo"]
-    assert run["final_state"] == "rolled-back"
-    assert (run["a"], run["b"], run["n"]) == (1.0, 1.0, 0)
-    assert len(run["updates"]) >= 2  # the update, then the rollback
-
-
-def test_guard_limits_the_damage_to_one_transient() -> None:
-    """After the rollback every step is plain DMC's again (the harm lasted one transient)."""
-    runs = study("structural_sopdt").summary["runs"]
-    awo, dmc = runs["awo"]["steps"], runs["dmc"]["steps"]
-    worse = [
-        i
-        for i, (x, y) in enumerate(zip(awo, dmc, strict=True))
-        if x["overshoot_pct"] > y["overshoot_pct"] + 1.0
-    ]
-    assert len(worse) <= 2
-    assert all(
-        abs(x["overshoot_pct"] - y["overshoot_pct"]) < 0.5 for x, y in zip(awo[3:], dmc[3:], strict=True)
-    )
+@pytest.mark.parametrize(
+    "name", ["structural_sopdt", "sopdt_gain_down", "sopdt_noisy", "lag_behind_deadtime"]
+)
+def test_structural_mismatch_is_declined_before_it_harms(name: str) -> None:
+    """A higher-order (or lag-dominant) plant behind a FOPDT model misleads the slope ratio: it
+    asks for more gain while the loop overshoots. The update is declined before it is applied —
+    never made and rolled back — so every transient is plain DMC's."""
+    runs = study(name).summary["runs"]
+    awo, dmc = runs["awo"], runs["dmc"]
+    assert (awo["final_state"], awo["updates"]) == ("declined", [])
+    assert "raise the loop gain while the loop overshoots" in awo["final_reason"]
+    assert (awo["a"], awo["b"], awo["n"]) == (1.0, 1.0, 0)
+    for x, y in zip(awo["steps"], dmc["steps"], strict=True):
+        assert x["overshoot_pct"] == pytest.approx(y["overshoot_pct"], abs=1e-9)
 
 
 def test_dead_time_over_estimated_is_shifted() -> None:

@@ -383,10 +383,26 @@ APPLIES: list[tuple[str, Any, dict[tuple[str, str], Any]]] = [
     ("SP_LO_LIM", -3.0, {(L + "spl", "sp_lo_lim"): -3.0}),
     ("SP_RATE_UP", 0.5, {(L + "spl", "sp_rate_up"): 0.5}),
     ("SP_RATE_DN", 0.25, {(L + "spl", "sp_rate_dn"): 0.25}),
-    ("OUT_HI_LIM", 12.0, {(L + "awo", "out_hi_lim"): 12.0, (L + "ao", "hi"): 12.0}),
-    ("OUT_LO_LIM", -8.0, {(L + "awo", "out_lo_lim"): -8.0, (L + "ao", "lo"): -8.0}),
-    ("OUT_RATE_UP", 0.5, {(L + "awo", "out_rate_up"): 0.5, (L + "ao", "rate_up"): 0.5}),
-    ("OUT_RATE_DN", 0.25, {(L + "awo", "out_rate_dn"): 0.25, (L + "ao", "rate_dn"): 0.25}),
+    (
+        "OUT_HI_LIM",
+        12.0,
+        {(L + "awo", "out_hi_lim"): 12.0, (L + "ao", "hi"): 12.0, (L + "weights", "out_hi_lim"): 12.0},
+    ),
+    (
+        "OUT_LO_LIM",
+        -8.0,
+        {(L + "awo", "out_lo_lim"): -8.0, (L + "ao", "lo"): -8.0, (L + "weights", "out_lo_lim"): -8.0},
+    ),
+    (
+        "OUT_RATE_UP",
+        0.5,
+        {(L + "awo", "out_rate_up"): 0.5, (L + "ao", "rate_up"): 0.5, (L + "weights", "out_rate_up"): 0.5},
+    ),
+    (
+        "OUT_RATE_DN",
+        0.25,
+        {(L + "awo", "out_rate_dn"): 0.25, (L + "ao", "rate_dn"): 0.25, (L + "weights", "out_rate_dn"): 0.25},
+    ),
     ("ADAPT_ENABLE", False, {(L + "weights", "adapt_enable"): False}),
     # an engineer's limit is no block input: widening the range moves nothing ...
     ("SP_HI_ENG", 4.5, {}),
@@ -396,8 +412,16 @@ APPLIES: list[tuple[str, Any, dict[tuple[str, str], Any]]] = [
     # ... and a rate maximum above 0 pulls the operator's rate of 0 (none) up to it
     ("SP_RATE_UP_MAX", 1.0, {(L + "spl", "sp_rate_up"): 1.0}),
     ("SP_RATE_DN_MAX", 1.0, {(L + "spl", "sp_rate_dn"): 1.0}),
-    ("OUT_RATE_UP_MAX", 1.0, {(L + "awo", "out_rate_up"): 1.0, (L + "ao", "rate_up"): 1.0}),
-    ("OUT_RATE_DN_MAX", 1.0, {(L + "awo", "out_rate_dn"): 1.0, (L + "ao", "rate_dn"): 1.0}),
+    (
+        "OUT_RATE_UP_MAX",
+        1.0,
+        {(L + "awo", "out_rate_up"): 1.0, (L + "ao", "rate_up"): 1.0, (L + "weights", "out_rate_up"): 1.0},
+    ),
+    (
+        "OUT_RATE_DN_MAX",
+        1.0,
+        {(L + "awo", "out_rate_dn"): 1.0, (L + "ao", "rate_dn"): 1.0, (L + "weights", "out_rate_dn"): 1.0},
+    ),
 ]
 
 
@@ -545,7 +569,7 @@ def test_validate_answers_any_value(
         pytest.param(
             "OUT_HI_ENG",
             5.0,
-            {(L + "awo", "out_hi_lim"): 5.0, (L + "ao", "hi"): 5.0},
+            {(L + "awo", "out_hi_lim"): 5.0, (L + "ao", "hi"): 5.0, (L + "weights", "out_hi_lim"): 5.0},
             id="out-hi-below-the-operator-hi",
         ),
     ],

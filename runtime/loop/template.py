@@ -47,10 +47,11 @@ from blocks.dmc import Dmc, QpSolver
 from blocks.output_limiter import OutputLimiter
 from blocks.output_weighting import OutputWeighting
 from blocks.peak_detector import PeakDetector
+from blocks.predictive_check import PredictiveCheck
 from blocks.setpoint import SetpointLimiter
 from blocks.step_model import FloatArray
 from blocks.weight_updater import WeightUpdater
-from configs.params import AwoParams, LoopParams
+from configs.params import LoopParams
 from runtime.graph.executor import Command, Executor
 from runtime.graph.spec import Connection, GraphSpec, IoInput, parse_ref
 
@@ -80,6 +81,12 @@ SIGNALS: Mapping[str, str] = MappingProxyType(
         "update_count": "weights.update_count",
         "a_ratio": "weights.a_ratio",
         "dead_time_hint": "weights.dead_time_hint",
+        "declined_count": "weights.declined_count",
+        "forecast_ratio": "weights.forecast_ratio",
+        "model_k": "weights.model_k",
+        "model_tau_s": "weights.model_tau_s",
+        "model_theta_s": "weights.model_theta_s",
+        "model_nrmse": "weights.model_nrmse",
         "yp": "peaks.yp",
         "yhatp": "peaks.yhatp",
         "events": "peaks.events",
@@ -96,10 +103,10 @@ PARAMETERS: Mapping[str, tuple[str, ...]] = MappingProxyType(
         "sp_rate_dn": ("spl.sp_rate_dn",),
         "mode_target": ("dmc.mode_target",),
         "out_man": ("awo.out_man",),
-        "out_hi_lim": ("awo.out_hi_lim", "ao.hi"),
-        "out_lo_lim": ("awo.out_lo_lim", "ao.lo"),
-        "out_rate_up": ("awo.out_rate_up", "ao.rate_up"),
-        "out_rate_dn": ("awo.out_rate_dn", "ao.rate_dn"),
+        "out_hi_lim": ("awo.out_hi_lim", "ao.hi", "weights.out_hi_lim"),
+        "out_lo_lim": ("awo.out_lo_lim", "ao.lo", "weights.out_lo_lim"),
+        "out_rate_up": ("awo.out_rate_up", "ao.rate_up", "weights.out_rate_up"),
+        "out_rate_dn": ("awo.out_rate_dn", "ao.rate_dn", "weights.out_rate_dn"),
         "adapt_enable": ("weights.adapt_enable",),
     }
 )
@@ -135,6 +142,10 @@ _WIRING = (
     "awo.u_rate_dn -> dmc.out_rate_dn",
     "awo.u_man -> dmc.out_man",
     "shift.y -> ao.x",
+    "dmc.out -> weights.u",
+    "ai.pv -> weights.pv",
+    "spl.sp -> weights.sp",
+    "ao.sent -> weights.mv_prev",
 )
 
 _DETECTOR_TO_UPDATER = (
@@ -236,7 +247,25 @@ def _detector(lp: LoopParams) -> PeakDetector:
     )
 
 
-def _updater(awo: AwoParams) -> WeightUpdater:
+def _check(lp: LoopParams, dmc: Dmc) -> PredictiveCheck | None:
+    awo = lp.awo
+    if not awo.predictive:
+        return None
+    window_s = awo.window_s if awo.window_s is not None else default_window_s(lp.step_response, lp.ts_s)
+    return PredictiveCheck(
+        lp.step_response,
+        dmc.gain[0],
+        lp.p,
+        lp.ts_s,
+        window=max(round(window_s / lp.ts_s), 2),
+        d_max=max(awo.n_max, int(np.count_nonzero(np.asarray(lp.step_response) == 0.0)) + awo.n_max),
+        overshoot_limit=awo.overshoot_limit,
+        replay_tol=awo.replay_tol,
+    )
+
+
+def _updater(lp: LoopParams, dmc: Dmc) -> WeightUpdater:
+    awo = lp.awo
     return WeightUpdater(
         a_lo=awo.a_lo,
         a_hi=awo.a_hi,
@@ -250,6 +279,9 @@ def _updater(awo: AwoParams) -> WeightUpdater:
         overshoot_limit=awo.overshoot_limit,
         guard_overshoot=awo.guard_overshoot,
         guard_iae=awo.guard_iae,
+        check=_check(lp, dmc),
+        ts_s=lp.ts_s,
+        confirm=awo.confirm,
     )
 
 
@@ -263,7 +295,7 @@ def _blocks(lp: LoopParams, qp_solver: QpSolver | None) -> dict[str, Block[Any]]
         "spl": SetpointLimiter(lp.ts_s, lp.sp_init),
         "dmc": dmc,
         "peaks": _detector(lp),
-        "weights": _updater(lp.awo),
+        "weights": _updater(lp, dmc),
         "awo": OutputWeighting(lp.ts_s, lp.out_init),
         "shift": DeadTimeShifter(lp.awo.n_max, lp.out_init),
         "ao": OutputLimiter(lp.ts_s, lp.out_init),

@@ -193,6 +193,13 @@ def identify(trend: Mapping[str, FloatArray], ts_s: float, d_max: int) -> Identi
     found = Identified(fit.k, tau, d * ts_s, nrmse, fit.condition, len(wins))
     if not nrmse <= MAX_NRMSE:
         return _refuse(found, f"the fit leaves {nrmse:.0%} of the output unexplained")
+    if tau >= 0.95 * 1.5 * tau_max_s:
+        # The response never bends inside the transients: only K/τ is seen, not K and τ apart.
+        return _refuse(
+            found,
+            f"the time constant is longer than the transients show (τ at its bound {tau:.4g} s):"
+            f" integrating-like, K/τ = {fit.k / tau:.4g}/s",
+        )
     if not fit.condition <= MAX_CONDITION:
         return _refuse(found, f"the gain is badly determined (condition number {fit.condition:.3g})")
     return found
