@@ -11,18 +11,28 @@ predicted error, and a FOPDT plant with its dead time in a Python list. No execu
 modes, no adaptation: what plain DMC costs in numpy when nothing else is asked of it. Before timing,
 the baseline is checked against softdcs's plain DMC on the noise-free plant (same trajectory to
 rounding), so the two compute the same thing.
+
+AWO-DMC is timed twice in the same run: as shipped, and without the predictive check (the update
+gate's consistency test only, no confirmation: the gate as it was before the check). The check runs
+at update points only; its own time — every :meth:`PredictiveCheck.judge` and ``identify`` call in
+one run, timed around the call — is reported separately, and the per-scan cost is given with that
+time taken out, so a per-scan cost the check added would show.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from bench.timing import Goal, Section, ms, time_calls
+from blocks.predictive_check import PredictiveCheck
 from blocks.step_model import FloatArray
 from configs.load import load_scenario
 from configs.schema import ScenarioConfig
@@ -131,6 +141,53 @@ def _row(label: str, n: int, median: float, low: float | None, base: float | Non
     return text
 
 
+def without_check(cfg: ScenarioConfig) -> ScenarioConfig:
+    """The scenario with the predictive check (and the confirmation it enables) off."""
+    awo = cfg.loop.awo.model_copy(update={"predictive": False, "confirm": False})
+    return cfg.model_copy(update={"loop": cfg.loop.model_copy(update={"awo": awo})})
+
+
+@contextmanager
+def timed_check() -> Iterator[list[int]]:
+    """Every PredictiveCheck.judge / identify call's duration (ns) while inside, outermost only."""
+    spent: list[int] = []
+    depth = [0]
+    originals = {name: getattr(PredictiveCheck, name) for name in ("judge", "identify")}
+
+    def wrap(fn: Callable[..., object]) -> Callable[..., object]:
+        def timed(*args: object, **kwargs: object) -> object:
+            depth[0] += 1
+            t0 = time.perf_counter_ns()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                depth[0] -= 1
+                if depth[0] == 0:
+                    spent.append(time.perf_counter_ns() - t0)
+
+        return timed
+
+    for name, fn in originals.items():
+        setattr(PredictiveCheck, name, wrap(fn))
+    try:
+        yield spent
+    finally:
+        for name, fn in originals.items():
+            setattr(PredictiveCheck, name, fn)
+
+
+def check_cost(cfg: ScenarioConfig, base_dir: Path) -> tuple[int, float, float]:
+    """(calls, total ns, largest ns) of the predictive check in one AWO-DMC run, median of REPEAT."""
+    runs = []
+    for _ in range(REPEAT):
+        with timed_check() as spent:
+            run_scenario(cfg, base_dir, adapt=True)
+        runs.append(spent)
+    runs.sort(key=sum)
+    mid = runs[len(runs) // 2]
+    return len(mid), float(sum(mid)), float(max(mid, default=0))
+
+
 def run() -> Section:
     """Time both variants, their construction and the baseline; one :class:`Section`."""
     cfg = load_scenario(SCENARIO)
@@ -155,5 +212,21 @@ def run() -> Section:
         sec.add(_row("  scans only (difference of medians)", n, scans, None, base.median))
         if adapt:
             goal_ns = whole.median
+    before = without_check(cfg)
+    whole_off = time_calls(partial(run_scenario, before, base_dir, adapt=True), REPEAT)
+    build_off = time_calls(partial(construct, before, base_dir, adapt=True), REPEAT)
+    sec.add(_row("AWO-DMC without the predictive check", n, whole_off.median, whole_off.min, base.median))
+    calls, spent, largest = check_cost(cfg, base_dir)
+    sec.add(
+        f"predictive check in one AWO-DMC run: {calls} calls, {ms(spent).strip()} in all,"
+        f" largest {ms(largest).strip()}"
+    )
+    build_on = time_calls(partial(construct, cfg, base_dir, adapt=True), REPEAT)
+    per_on = (goal_ns - build_on.median - spent) / n
+    per_off = (whole_off.median - build_off.median) / n
+    sec.add(
+        f"per scan without the check's own time: {per_on / 1e3:.2f} µs with it, {per_off / 1e3:.2f} µs"
+        f" without it (×{per_on / per_off:.2f})"
+    )
     sec.goals.append(Goal(f"AWO-DMC {n}-sample run_scenario, median", goal_ns / 1e6, GOAL_MS, "ms"))
     return sec

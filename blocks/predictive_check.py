@@ -92,8 +92,8 @@ class TransientRecord:
         """(u, y, r, mv, pre): from the change to now; mv with ``pre`` scans before and up to the
         previous scan. ``pre`` shrinks to what the buffer holds; None if the record was overrun."""
         n = self.count - self.start
-        pre = min(pre, self.start, self.size - n)
-        if n < 2 or pre < 1:
+        pre = min(pre, self.size - n)
+        if n < 2 or pre < 1 or self.start < 1:
             return None
         size = self.size
 
@@ -101,7 +101,13 @@ class TransientRecord:
             return np.array([buf[j % size] for j in range(first, last)], dtype=float)
 
         s, e = self.start, self.count
-        return take(self.u, s, e), take(self.y, s, e), take(self.r, s, e), take(self.mv, s - pre, e - 1), pre
+        known = min(pre, s)
+        mv = take(self.mv, s - known, e - 1)
+        if known < pre:
+            # A change soon after start: before the first scan the plant was at rest at the first
+            # output, as the DMC itself assumes.
+            mv = np.concatenate((np.full(pre - known, mv[0]), mv))
+        return take(self.u, s, e), take(self.y, s, e), take(self.r, s, e), mv, pre
 
 
 class PredictiveCheck:
@@ -196,12 +202,12 @@ class PredictiveCheck:
         mv_pre = mv[:pre] - ref
         hi, lo, rate_up, rate_dn = limits
         dev_limits = (hi - ref, lo - ref, rate_up * self.ts_s, rate_dn * self.ts_s)
-        replay = self._simulate(fit, r_dev, mv_pre, current, current, n_rec, n_rec, dev_limits)
-        err = float(np.sqrt(np.mean((replay - (y - y0)) ** 2))) / span
+        # The forecast without the candidate starts with the replay of what was recorded.
+        base_y = self._simulate(fit, r_dev, mv_pre, current, current, horizon, horizon, dev_limits)
+        err = float(np.sqrt(np.mean((base_y[:n_rec] - (y - y0)) ** 2))) / span
         if err > self.replay_tol:
             return Verdict(UNPREDICTABLE, fit, found.nrmse, err)
         switch = n_rec if online else 0
-        base_y = self._simulate(fit, r_dev, mv_pre, current, current, horizon, horizon, dev_limits)
         cand_y = self._simulate(fit, r_dev, mv_pre, current, candidate, horizon, switch, dev_limits)
         base = self._metrics(base_y, r_dev, span)
         cand = self._metrics(cand_y, r_dev, span)
@@ -249,18 +255,21 @@ class PredictiveCheck:
         y = 0.0
         u = 0.0
         out = np.empty(steps)
+        u_lo, u_hi = _inverse(lo, a, b), _inverse(hi, a, b)
         for k in range(steps):
             if k == switch:
                 a, b, n = after
+                u_lo, u_hi = _inverse(lo, a, b), _inverse(hi, a, b)
             out[k] = y
             du = k1_sum * (float(r_dev[k]) - (y - float(free[0]))) - float(k1.dot(views.horizon))
             # The DMC sees the OUT limits mapped into u-space (as the weighting maps them).
-            w_now = a * u if b == 1.0 else math.copysign(abs(a * u) ** b, u)
-            if rate_up > 0.0:
-                du = min(du, _inverse(w_now + rate_up, a, b) - u)
-            if rate_dn > 0.0:
-                du = max(du, _inverse(w_now - rate_dn, a, b) - u)
-            u_new = min(max(u + du, _inverse(lo, a, b)), _inverse(hi, a, b))
+            if rate_up > 0.0 or rate_dn > 0.0:
+                w_now = a * u if b == 1.0 else math.copysign(abs(a * u) ** b, u)
+                if rate_up > 0.0:
+                    du = min(du, _inverse(w_now + rate_up, a, b) - u)
+                if rate_dn > 0.0:
+                    du = max(du, _inverse(w_now - rate_dn, a, b) - u)
+            u_new = min(max(u + du, u_lo), u_hi)
             du = u_new - u
             u = u_new
             views.advance(s_ext, du)

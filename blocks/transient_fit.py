@@ -32,8 +32,8 @@ from numpy.typing import NDArray
 from blocks.step_model import FloatArray
 
 TAU_GRID = 24
-GOLDEN_ITERATIONS = 24
-REFINED = 3
+GOLDEN_ITERATIONS = 16
+REFINED = 2
 """Dead times refined after the grid search."""
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 

@@ -7,10 +7,11 @@ from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any
 
 import pytest
+from structlog.testing import capture_logs
 
 from blocks import modes, status
-from blocks.weight_updater import FROZEN
-from plant_sim import Fopdt, PlantSimulator
+from blocks.weight_updater import DECLINED, FROZEN, R_CONTRADICTORY
+from plant_sim import Fopdt, PlantSimulator, Sopdt
 from runtime.engine.clock import ManualClock
 from runtime.engine.plant_io import MemoryPlantIO
 
@@ -187,3 +188,41 @@ def test_mv_write_is_answered_before_the_next_read_and_before_run_returns(setup:
     assert calls == ["read", "write", "answered"] * scans
     assert len(plant.written) == scans
     assert len(rig.engine.stats.write_time) == scans
+
+
+def _second_order_plant(clock: ManualClock) -> MemoryPlantIO:
+    """FIC101's model is 2·e^-10s/(60s+1); the plant is second order with a short dead time."""
+    return MemoryPlantIO({"FIC101": PlantSimulator(Sopdt(2.0, 30.0, None, 3.0), 1.0)})
+
+
+def test_a_declined_update_and_the_identified_model_show_as_tags_and_events(
+    make_controller: Callable[..., Any],
+) -> None:
+    """Live, through the engine and the tag table: a structural mismatch's update is declined
+    (ADAPT_STATE declined, ADAPT_REASON, DECLINED_COUNT, one adapt_declined event per decline) and
+    each complete transient's identified model is on MODEL_* with a model_identified event."""
+    rig = make_controller(_second_order_plant)
+    rig.run(2)
+    with capture_logs() as logs:
+        for sp in (1.0, 0.0):
+            rig.submit("sp_target", sp)
+            rig.run(400)
+    tags = {rig.table.tags[i].info.path: v for i, v, _ in rig.table.snapshot()}
+    declined = [e for e in logs if e["event"] == "adapt_declined"]
+    identified = [e for e in logs if e["event"] == "model_identified"]
+    assert tags["FIC101/ADAPT_STATE"] == DECLINED
+    assert tags["FIC101/ADAPT_REASON"] == R_CONTRADICTORY
+    assert tags["FIC101/DECLINED_COUNT"] == len(declined) == 2
+    assert all("raise the loop gain" in e["reason"] for e in declined)
+    assert (tags["FIC101/A"], tags["FIC101/N"], tags["FIC101/UPDATE_COUNT"]) == (1.0, 0, 0)
+    assert len(identified) == 2
+    last = identified[-1]
+    assert (tags["FIC101/MODEL_K"], tags["FIC101/MODEL_TAU"], tags["FIC101/MODEL_THETA"]) == (
+        last["k"],
+        last["tau_s"],
+        last["theta_s"],
+    )
+    # A FOPDT fitted to the second-order plant: its gain, and a dead time that absorbs the first lag.
+    assert last["k"] == pytest.approx(2.0, rel=0.1)
+    assert 3.0 < last["theta_s"] < 30.0
+    assert 0.0 < tags["FIC101/MODEL_NRMSE"] < 0.25

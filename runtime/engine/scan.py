@@ -31,7 +31,7 @@ from typing import Any, Protocol
 import structlog
 
 from blocks import modes, status
-from blocks.weight_updater import STATES
+from blocks.weight_updater import REASONS, STATES
 from configs.live import ControllerConfig
 from runtime.engine.clock import Clock, MonotonicClock
 from runtime.engine.plant_io import PlantIO
@@ -81,7 +81,7 @@ class ScanEngine:
         self._link_down = {
             v.refs.mv_path_channel: (math.nan, status.BAD_NO_COMMUNICATION) for v in self.loops
         }
-        self._last: list[tuple[Any, tuple[Any, ...]] | None] = [None] * len(self.loops)
+        self._last: list[tuple[Any, tuple[Any, ...], tuple[Any, ...]] | None] = [None] * len(self.loops)
         self._write: asyncio.Task[dict[str, int]] | None = None
 
     async def run(self, stop: asyncio.Event, max_scans: int | None = None) -> None:
@@ -162,10 +162,14 @@ class ScanEngine:
                 self.executor.submit(cmd)
 
     def _log_changes(self) -> None:
-        """``mode_change`` and ``weight_update`` events, one per loop and change."""
+        """``mode_change``, ``weight_update``, ``adapt_declined`` and ``model_identified`` events,
+        one per loop and change."""
         for i, view in enumerate(self.loops):
             mode = view.signal("mode_actual")
             weights = (view.signal("a"), view.signal("b"), view.signal("n"))
+            # What the gate decided and what it identified change only at a transient's update points.
+            tau = view.signal("model_tau_s")
+            gate = (view.signal("declined_count"), tau if math.isfinite(tau) else None)  # NaN: none yet
             last = self._last[i]
             tag = view.refs.tag
             if last is None or last[0] != mode:
@@ -176,4 +180,29 @@ class ScanEngine:
                 log.info(
                     "weight_update", loop=tag, a=weights[0], b=weights[1], n=weights[2], adapt_state=state
                 )
-            self._last[i] = (mode, weights)
+            if last is not None and last[2] != gate:
+                self._log_gate(view, last[2], gate)
+            self._last[i] = (mode, weights, gate)
+
+    @staticmethod
+    def _log_gate(view: LoopView, before: tuple[Any, ...], now: tuple[Any, ...]) -> None:
+        tag = view.refs.tag
+        if now[0] != before[0]:
+            log.warning(
+                "adapt_declined",
+                loop=tag,
+                reason=REASONS.get(int(view.signal("reason")), "?"),
+                declined_count=int(now[0]),
+                forecast_ratio=float(view.signal("forecast_ratio")),
+                a=float(view.signal("a")),
+                n=int(view.signal("n")),
+            )
+        if now[1] is not None and now[1] != before[1]:
+            log.info(
+                "model_identified",
+                loop=tag,
+                k=float(view.signal("model_k")),
+                tau_s=float(now[1]),
+                theta_s=float(view.signal("model_theta_s")),
+                nrmse=float(view.signal("model_nrmse")),
+            )

@@ -42,7 +42,7 @@ PERMITTED_MODES = (modes.OOS, modes.MAN, modes.AUTO)
 NORMAL_MODE = modes.AUTO
 
 Reader = Callable[[], tuple[Any, int]]
-Unit = Literal["pv", "out", "pv/s", "out/s", ""]
+Unit = Literal["pv", "out", "pv/s", "out/s", "pv/out", "s", ""]
 EuRange = Literal["pv", "mv", "a", "b"]
 
 
@@ -74,7 +74,7 @@ class LoopTag:
     doc: str = ""
 
 
-_STATES = "0 idle 1 waiting 2 updated 3 converged 4 frozen 5 rolled back 6 off"
+_STATES = "0 idle 1 waiting 2 updated 3 converged 4 frozen 5 rolled back 6 off 7 declined"
 OPR: Role = "operator"
 ENG: Role = "engineer"
 
@@ -142,6 +142,14 @@ LOOP_TAGS: tuple[LoopTag, ...] = (
     LoopTag("UPDATE_COUNT", "int", "update_count"),
     LoopTag("A_RATIO", "real", "a_ratio", doc="last ŷ′/y′ at the first peak"),
     LoopTag("DEAD_TIME_HINT", "int", "dead_time_hint", doc="samples to add to the model dead time"),
+    LoopTag("DECLINED_COUNT", "int", "declined_count", doc="AWO updates declined before they were applied"),
+    LoopTag("FORECAST_RATIO", "real", "forecast_ratio",
+            doc="forecast IAE with the last candidate weights / without them (< 1: the candidate helps)"),
+    LoopTag("MODEL_K", "real", "model_k", unit="pv/out", doc="plant gain identified from the last transient"),
+    LoopTag("MODEL_TAU", "real", "model_tau_s", unit="s", doc="plant time constant identified, s"),
+    LoopTag("MODEL_THETA", "real", "model_theta_s", unit="s", doc="plant dead time identified, s"),
+    LoopTag("MODEL_NRMSE", "real", "model_nrmse",
+            doc="RMS error of that fit over the PV's spread in the transient"),
     LoopTag("YP", "real", "yp", unit="pv/s", doc="y′"),
     LoopTag("YHATP", "real", "yhatp", unit="pv/s", doc="ŷ′"),
     LoopTag("BIAS", "real", "bias", unit="pv", doc="y − ŷ"),
@@ -255,6 +263,8 @@ def _units(loop: LiveLoop) -> dict[Unit, str]:
         "out": loop.out_unit,
         "pv/s": f"{loop.pv_unit}/s",
         "out/s": f"{loop.out_unit}/s",
+        "pv/out": f"{loop.pv_unit}/{loop.out_unit}",
+        "s": "s",
         "": "",
     }
 
