@@ -36,8 +36,8 @@ from blocks.transient_fit import TransientFit, fit_fopdt
 
 Weights = tuple[float, float, int]
 
-# Verdicts.
-APPLY, STAGE, DECLINE, UNPREDICTABLE = range(4)
+# Verdicts; FOUND is what identify() answers when it has a model.
+APPLY, STAGE, DECLINE, UNPREDICTABLE, FOUND = range(5)
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,10 +88,14 @@ class TransientRecord:
         """This scan (pushed already) is the setpoint change."""
         self.start = self.count - 1
 
-    def since_start(self, pre: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, int] | None:
-        """(u, y, r, mv, pre): from the change to now; mv with ``pre`` scans before and up to the
-        previous scan. ``pre`` shrinks to what the buffer holds; None if the record was overrun."""
-        n = self.count - self.start
+    def since_start(
+        self, pre: int, drop_last: bool = False
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, int] | None:
+        """(u, y, r, mv, pre): from the change to now (to the scan before, with ``drop_last``: this
+        scan is the next change); mv with ``pre`` scans before and up to the previous scan. ``pre``
+        shrinks to what the buffer holds; None if the record was overrun."""
+        count = self.count - (1 if drop_last else 0)
+        n = count - self.start
         pre = min(pre, self.size - n)
         if n < 2 or pre < 1 or self.start < 1:
             return None
@@ -100,7 +104,7 @@ class TransientRecord:
         def take(buf: list[float], first: int, last: int) -> FloatArray:
             return np.array([buf[j % size] for j in range(first, last)], dtype=float)
 
-        s, e = self.start, self.count
+        s, e = self.start, count
         known = min(pre, s)
         mv = take(self.mv, s - known, e - 1)
         if known < pre:
@@ -154,9 +158,10 @@ class PredictiveCheck:
     def new_record(self) -> TransientRecord:
         return TransientRecord(self.record_size)
 
-    def identify(self, rec: TransientRecord) -> Verdict:
-        """The FOPDT of the transient recorded so far (kind UNPREDICTABLE when there is none)."""
-        got = rec.since_start(self.d_max + 1)
+    def identify(self, rec: TransientRecord, cut_short: bool = False) -> Verdict:
+        """The FOPDT of the transient recorded so far: kind FOUND with the fit, or UNPREDICTABLE.
+        ``cut_short``: this scan is already the next setpoint change, and is left out."""
+        got = rec.since_start(self.d_max + 1, cut_short)
         if got is None:
             return Verdict(UNPREDICTABLE)
         _, y, r, mv, pre = got
@@ -170,7 +175,7 @@ class PredictiveCheck:
             # A ramp so far: the gain and the time constant cannot be told apart yet.
             return Verdict(UNPREDICTABLE)
         spread = float(np.ptp(y))
-        return Verdict(APPLY, fit, fit.rms / spread if spread > 0.0 else math.inf)
+        return Verdict(FOUND, fit, fit.rms / spread if spread > 0.0 else math.inf)
 
     def judge(
         self,
@@ -179,13 +184,14 @@ class PredictiveCheck:
         candidate: Weights,
         online: bool,
         limits: tuple[float, float, float, float],
+        cut_short: bool = False,
     ) -> Verdict:
         """APPLY, STAGE (online only: it cannot help this transient, try at its end), DECLINE, or
         UNPREDICTABLE. ``limits`` = (out_hi, out_lo, rate_up, rate_dn): plant units, rates per
-        second (0: none)."""
-        found = self.identify(rec)
+        second (0: none); ``cut_short`` as for :meth:`identify`."""
+        found = self.identify(rec, cut_short)
         fit = found.fit
-        got = rec.since_start(self.d_max + 1)
+        got = rec.since_start(self.d_max + 1, cut_short)
         if fit is None or got is None:
             return found
         _, y, r, mv, pre = got

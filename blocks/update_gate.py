@@ -168,7 +168,9 @@ class UpdateGate:
             float(inputs["out_rate_up"]),
             float(inputs["out_rate_dn"]),
         )
-        verdict = self.check.judge(st.record, (st.a, st.b, st.n), st.proposal, online, limits)
+        # A transient cut short ends on the scan of the next change: that scan is not its own.
+        cut_short = not online and not bool(inputs["complete"])
+        verdict = self.check.judge(st.record, (st.a, st.b, st.n), st.proposal, online, limits, cut_short)
         self._keep_fit(st, verdict)
         if verdict.current is not None and verdict.candidate is not None and verdict.current.iae > 0.0:
             st.forecast_ratio = verdict.candidate.iae / verdict.current.iae

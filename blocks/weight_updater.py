@@ -1,14 +1,19 @@
 """AWO weights a, b and dead-time shift n from the detected peaks, with stop rules and a guard.
 
-ALGORITHM.md §2–4. The block is a state machine (``STATES``, with a ``REASONS`` code) over two
+ALGORITHM.md §2–4. The block is a state machine (``STATES``, with a ``REASONS`` code) over three
 helpers: :mod:`blocks.weight_estimator` turns a transient's onsets and peaks into a proposal
-(eqs. 14–15, the onset difference), and :mod:`blocks.update_guard` judges every update by the next
-comparable transient. This module decides when a proposal applies and when adaptation stops.
+(eqs. 14–15, the onset difference), :mod:`blocks.update_gate` decides *before* an update whether
+the evidence supports it (the consistency test and the predictive check of
+:mod:`blocks.predictive_check`), and :mod:`blocks.update_guard` judges every applied update by the
+next comparable transient. This module decides when a proposal is put to the gate and when
+adaptation stops.
 
-- **when an update applies**: online, inside the transient, as soon as it is known *and* the
-  transient is going badly (overshoot beyond ``overshoot_limit``, or the error envelope growing) —
-  this is the paper's online update that saves an unstable first transient. A transient that is
-  going well gets its update *staged* at its end and applied at the next setpoint change, where
+- **when an update applies**: online, inside the transient, when the transient is going badly
+  (overshoot beyond ``overshoot_limit``, or the error envelope growing) *and* the gate finds it
+  can still help — this is the paper's online update that saves an unstable first transient; one
+  that comes too late to cut the overshoot is not applied then. Otherwise the update is put to
+  the gate at the transient's end, *staged* there (once the next transient confirms it) and
+  applied at the next setpoint change, where
   the weighting captures new references (a weight changed in a settled loop would bump the
   output by (a_new − a_old)·Δ). This departs from ALGORITHM.md §2 ("applied as
   soon as both first peaks are seen") for a measured reason: on the paper's sim_b an online update
@@ -25,8 +30,11 @@ comparable transient. This module decides when a proposal applies and when adapt
 - **freeze**: while the loop is not in AUTO, the output is limited or the PV is bad, the running
   transient is abandoned (state FROZEN, reason given) and learning resumes at the next setpoint
   change. The operator's freeze latches until re-armed; reset restores a = b = 1, n = 0.
-- **do no harm**: until an update has been judged, no further update is made (one unvalidated
-  change at a time). A worse transient (:meth:`WeightUpdater.worse`) rolls the weights back to
+- **declined**: an update the gate refuses is not made: ADAPT_STATE ``declined`` with the reason
+  (contradictory evidence, forecast no better, no model reproduces the transient, two transients
+  disagree); the next setpoint change learns again.
+- **do no harm** after the fact: until an update has been judged, no further update is made (one
+  unvalidated change at a time). A worse transient (:meth:`WeightUpdater.worse`) rolls the weights back to
   those before the update — at the next setpoint change, or at once if the transient is itself
   beyond the overshoot limit or its running overshoot already shows the harm — and latches
   ROLLED_BACK, reason ``worse``. A growing or undamped error envelope (``diverging``) rolls back at
@@ -49,6 +57,9 @@ adapt_enable bool   ADAPT_ENABLE (False: weights held, nothing learned)
 freeze       bool   FreezeAdaptation (pulse)
 reset        bool   ResetWeights (pulse)
 rearm        bool   re-arm after CONVERGED / FROZEN / ROLLED_BACK (pulse)
+u, pv, sp    real   DMC output, PV, working setpoint (the predictive check's record)
+mv_prev      real   the plant output of the previous scan (a next-scan output of the limiter)
+out_*        real   OUT_HI_LIM, OUT_LO_LIM, OUT_RATE_UP, OUT_RATE_DN (the forecast's limits)
 ============ ====== =============================================================
 
 =============== ====== =========================================================
@@ -62,6 +73,10 @@ update_count    int    updates applied
 a_ratio         real   last measured a ratio
 b_ratio         real   last measured b ratio
 dead_time_hint  int    samples to add to the model's dead time (plant lags the model)
+declined_count  int    updates the gate declined
+forecast_ratio  real   forecast IAE with / without the last candidate judged
+model_*         real   model_k, model_tau_s, model_theta_s, model_nrmse: the FOPDT identified from
+                       the last transient judged or completed (NaN before the first)
 =============== ====== =========================================================
 """
 

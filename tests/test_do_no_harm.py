@@ -7,23 +7,14 @@ overshoot (:func:`runtime.studies.goal.harms`). And the paper's results stay.
 
 from __future__ import annotations
 
-from functools import cache
 from pathlib import Path
 
 import pytest
+from studies import FILES
+from studies import study_of as study
 
 from configs import PAPER_DIR
-from configs.load import load_scenario
 from runtime.studies.goal import harms
-from runtime.studies.study import Study, run_study
-
-SCENARIOS = Path(__file__).resolve().parents[1] / "configs" / "scenarios"
-FILES = sorted([*PAPER_DIR.glob("*.yaml"), *SCENARIOS.glob("*.yaml")])
-
-
-@cache
-def study(path: Path) -> Study:
-    return run_study(load_scenario(path), path.parent, compare=True)
 
 
 def _paper(name: str) -> dict:

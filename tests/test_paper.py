@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from functools import cache
 from pathlib import Path
 
 import pytest
+from studies import study_of
 
 from configs import PAPER_DIR
 from configs.load import load_scenario
@@ -17,9 +17,8 @@ def scenario(name: str) -> ScenarioConfig:
     return load_scenario(PAPER_DIR / f"{name}.yaml")
 
 
-@cache
 def study(name: str) -> Study:
-    return run_study(scenario(name), PAPER_DIR, compare=True)
+    return study_of(PAPER_DIR / f"{name}.yaml")
 
 
 def test_sim_c_gain_weight_is_the_gain_ratio() -> None:

@@ -2,21 +2,19 @@
 
 from __future__ import annotations
 
-from functools import cache
 from pathlib import Path
 
 import pytest
+from studies import study_of
 
-from configs.load import load_scenario
-from runtime.studies.study import Study, run_study
+from runtime.studies.study import Study
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "configs" / "scenarios"
 NAMES = sorted(p.stem for p in SCENARIOS.glob("*.yaml"))
 
 
-@cache
 def study(name: str) -> Study:
-    return run_study(load_scenario(SCENARIOS / f"{name}.yaml"), SCENARIOS, compare=True)
+    return study_of(SCENARIOS / f"{name}.yaml")
 
 
 def test_there_are_own_scenarios() -> None:
