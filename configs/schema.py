@@ -15,7 +15,7 @@ from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from blocks import modes
 from blocks.step_model import FloatArray
-from configs import models
+from configs import grid, models
 from configs.params import AwoParams, LoopParams
 from edge.config import Finite, NonNegativeS, PositiveS, Rate, Strict
 from plant_sim.config import PlantConfig
@@ -242,6 +242,37 @@ class PaperResult(Strict):
     figure: str = ""
 
 
+class MapGrid(Strict):
+    """The robustness map's grid (``softdcs map``), as its flags take it: ``LO:HI:N`` factors on the
+    plant's gain and time constant against the model's, dead-time offsets in samples, second-lag
+    fractions of τ (0: none), and noise seeds per case. The defaults: a factor of 2 either way on
+    gain and time constant, 7 × 7, at the model's dead time."""
+
+    gain: str = "0.5:2:7"
+    tau: str = "0.5:2:7"
+    theta: str = "0"
+    structural: str = "0"
+    noise_seeds: int = Field(1, ge=1, le=100)
+
+    @field_validator("gain", "tau")
+    @classmethod
+    def _factors(cls, v: str) -> str:
+        grid.parse_axis(v)
+        return v
+
+    @field_validator("theta")
+    @classmethod
+    def _samples(cls, v: str) -> str:
+        grid.parse_axis(v, integer=True, positive=False)
+        return v
+
+    @field_validator("structural")
+    @classmethod
+    def _lags(cls, v: str) -> str:
+        grid.parse_fractions(v)
+        return v
+
+
 class ScenarioConfig(Strict):
     """A simulated-time study: one loop against one plant, with a setpoint schedule."""
 
@@ -254,6 +285,7 @@ class ScenarioConfig(Strict):
     plant: PlantConfig
     setpoints: list[SetpointChange] = Field(min_length=1)
     paper: PaperResult | None = None
+    map: MapGrid = Field(default_factory=MapGrid)
 
     @field_validator("setpoints")
     @classmethod

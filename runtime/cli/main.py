@@ -2,6 +2,8 @@
 
 - ``softdcs sim CONFIG [--compare] [--out DIR] [--seed N]``: a scenario in simulated time.
 - ``softdcs paper [--out DIR]``: the paper's five scenarios, with plain DMC beside, one table.
+- ``softdcs map CONFIG [--gain LO:HI:N] [--tau …] [--theta …] [--structural …] [--noise-seeds K]
+  [--workers N] [--dask ADDRESS] [--out DIR]``: the robustness map (:mod:`runtime.cli.map`).
 - ``softdcs run CONFIG``: a controller node (scan engine + OPC UA gateway), see :mod:`runtime.cli.run`.
 - ``softdcs plant CONFIG``: the plant simulator, its own OPC UA server (:mod:`plant_sim.server`).
 - ``softdcs demo``: what ``make demo`` runs.
@@ -29,6 +31,7 @@ from configs.schema import FopdtModel, ScenarioConfig
 from edge.errors import ConfigError
 from plant_sim.config import FopdtPlant
 from runtime.cli import audit as audit_cli
+from runtime.cli import map as map_cli
 from runtime.cli import pki as pki_cli
 from runtime.cli import retain as retain_cli
 from runtime.cli import run as run_cli
@@ -127,6 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
     paper = sub.add_parser("paper", help="reproduce the paper's five scenarios")
     paper.add_argument("--out", default="out/paper", help="output directory (default out/paper)")
     paper.set_defaults(func=cmd_paper)
+    rmap = sub.add_parser("map", help="the robustness map: AWO-DMC vs plain DMC over a mismatch grid")
+    map_cli.add_arguments(rmap)
+    rmap.set_defaults(func=map_cli.cmd_map)
     run = sub.add_parser("run", help="run a controller node (scan engine + OPC UA gateway)")
     run_cli.add_arguments(run)
     run.set_defaults(func=run_cli.cmd_run)
