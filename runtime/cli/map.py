@@ -13,6 +13,8 @@ import time
 from pathlib import Path
 
 from configs.load import load_scenario
+from configs.schema import MapGrid, ScenarioConfig
+from edge.errors import ConfigError
 from runtime.studies import robustness, robustness_report
 
 
@@ -34,6 +36,13 @@ def cmd_map(args: argparse.Namespace) -> int:
     path = Path(args.config)
     cfg = load_scenario(path)
     m = cfg.map
+    try:
+        return _run(args, path, cfg, m)
+    except robustness.GridError as e:
+        raise ConfigError(str(e)) from None
+
+
+def _run(args: argparse.Namespace, path: Path, cfg: ScenarioConfig, m: MapGrid) -> int:
     grid = robustness.axes(
         args.gain if args.gain is not None else m.gain,
         args.tau if args.tau is not None else m.tau,

@@ -22,6 +22,7 @@ factors, so the table is the same wherever it ran.
 
 from __future__ import annotations
 
+import importlib
 import itertools
 import math
 import os
@@ -37,11 +38,16 @@ import numpy as np
 
 from configs.grid import parse_axis, parse_fractions
 from configs.schema import FopdtModel, ScenarioConfig, SopdtModel
-from edge.errors import ConfigError
 from plant_sim.config import FopdtPlant, SopdtPlant
 from runtime.studies import analysis
 from runtime.studies.goal import harms
 from runtime.studies.sim import run_scenario
+
+
+class GridError(ValueError):
+    """A grid that cannot be run, naming the flag or field it came from (the CLI reports it as a
+    configuration error)."""
+
 
 VERDICTS = ("stabilised", "improved", "unchanged", "harmed", "unstable")
 IMPROVED_IAE = 0.95
@@ -94,9 +100,9 @@ def axes(
         try:
             parsed.append(parse_fractions(text) if how is None else parse_axis(text, **how))
         except ValueError as e:
-            raise ConfigError(f"{name}: {e}") from None
+            raise GridError(f"{name}: {e}") from None
     if noise_seeds < 1:
-        raise ConfigError(f"{names[4]}: expected at least 1, got {noise_seeds}")
+        raise GridError(f"{names[4]}: expected at least 1, got {noise_seeds}")
     return Grid(parsed[0], parsed[1], parsed[2], parsed[3], noise_seeds)
 
 
@@ -109,13 +115,13 @@ def case_config(cfg: ScenarioConfig, case: Case) -> ScenarioConfig:
     elif isinstance(model, SopdtModel):
         k, tau, tau2, theta = model.k, model.tau_s, model.tau2_s, model.theta_s
     else:
-        raise ConfigError(
+        raise GridError(
             f"{cfg.scenario}: loop.model: expected a fopdt or sopdt model to vary the plant around,"
             f" got {model.type}"
         )
     theta_case = theta + case.theta * ts
     if theta_case < 0.0:
-        raise ConfigError(f"--theta: {case.theta} samples makes the dead time negative ({theta_case:g} s)")
+        raise GridError(f"--theta: {case.theta} samples makes the dead time negative ({theta_case:g} s)")
     kw = {"k": k * case.gain, "theta_s": theta_case}
     if case.structural > 0.0 or tau2 is not None:
         t1 = tau * case.tau
@@ -228,12 +234,11 @@ def _run_dask(
     address: str,
     tick: Callable[[Iterable[dict[str, Any]]], None],
 ) -> None:
-    from dask.distributed import Client
-    from dask.distributed import as_completed as dask_completed
-
-    with Client(address) as client:
+    # Imported here: only a --dask run pays for loading dask, and its API is untyped (Any).
+    dd: Any = importlib.import_module("dask.distributed")
+    with dd.Client(address) as client:
         futures = client.map(run_chunk, [cfg] * len(chunks), [base_dir] * len(chunks), chunks, pure=False)
-        for fut in dask_completed(futures):
+        for fut in dd.as_completed(futures):
             tick(fut.result())
 
 
