@@ -89,7 +89,7 @@ def _check_run(run: dict[str, Any]) -> None:
         assert all(isinstance(s[k], float) for k in ("t_s", "sp", "overshoot_pct", "iae"))
         assert s["settling_time_s"] is None or isinstance(s["settling_time_s"], float)
     sm = run["suggested_model"]
-    assert set(sm) == {"method", "k", "tau_s", "theta_s", "fit", "transients", "refused"}
+    assert set(sm) == {"method", "type", "k", "tau_s", "tau2_s", "theta_s", "fit", "transients", "refused"}
     assert set(sm["fit"]) == {"nrmse", "condition"} and isinstance(sm["transients"], int)
     assert all(isinstance(sm[k], float) for k in ("k", "tau_s", "theta_s"))
     assert set(run["slope_ratio_model"]) == {"k", "theta_s"}

@@ -11,12 +11,13 @@ Writes ``trend.png``, ``trend.csv`` (the AWO run; with compare the plain-DMC tre
            "updates": [{"t_s", "a", "b", "n"}],
            "steps": [{"t_s", "sp", "overshoot_pct", "iae", "settling_time_s"}],
            "iae_total": float,
-           "suggested_model": {"method", "k", "tau_s", "theta_s", "fit": {"nrmse", "condition"},
-                               "transients", "refused"},
+           "suggested_model": {"method", "type", "k", "tau_s", "tau2_s", "theta_s",
+                               "fit": {"nrmse", "condition"}, "transients", "refused"},
            "slope_ratio_model": {"k": float, "theta_s": float}}
 
 For plain DMC a = b = 1, n = 0 and there are no updates. ``stable`` follows the criterion in
-:mod:`runtime.analysis`. ``suggested_model`` is a FOPDT identified from the recorded transients
+:mod:`runtime.analysis`. ``suggested_model`` is a FOPDT, or a SOPDT where it explains clearly more
+(``type``; ``tau2_s`` null for a FOPDT), identified from the recorded transients
 (:mod:`runtime.studies.identify`; ``refused`` says why when the data cannot support one).
 ``slope_ratio_model`` is ALGORITHM.md §4's estimate, kept beside it and named for what it is:
 plant gain ≈ k̂/a, dead time ≈ θ̂ − n·Ts (+ the dead-time hint) — a is a slope ratio, and it mixes
