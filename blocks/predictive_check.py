@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from blocks.step_model import FloatArray, FreeResponseViews, extended_step
+from blocks.step_model import FloatArray, extended_step
 from blocks.transient_fit import TransientFit, fit_fopdt
 
 Weights = tuple[float, float, int]
@@ -154,6 +154,7 @@ class PredictiveCheck:
         self.overshoot_tol = float(overshoot_tol)
         self.gain = float(gain)
         self.record_size = self.window + self.d_max + 2
+        self._kernel_cache: tuple[FloatArray, FloatArray] | None = None
 
     def new_record(self) -> TransientRecord:
         return TransientRecord(self.record_size)
@@ -249,9 +250,11 @@ class PredictiveCheck:
         """The closed loop in deviation from the setpoint change, ``after`` from scan ``switch``:
         DMC (flat free response at 0), weighting, shift (gap fill as in the shifter), OUT limits,
         and the identified plant."""
-        free = np.zeros(self.s_ext.size)
-        views = FreeResponseViews(free, self.p)
-        k1, k1_sum, s_ext = self.k1, self.k1_sum, self.s_ext
+        # From rest, the DMC's free response is a convolution of its past moves (see _kernels):
+        # ŷ(k) = Σ Δu_j·s[k−1−j] and K₁·F_k[1…p] = Σ Δu_j·g[k−1−j], two dot products a scan.
+        s_rev, g_rev = self._kernels(steps)
+        hist = np.zeros(steps)
+        k1_sum = self.k1_sum
         hi, lo, rate_up, rate_dn = limits
         phi, gain, d = fit.phi, fit.k, fit.d
         pre = mv_pre.size
@@ -267,7 +270,9 @@ class PredictiveCheck:
                 a, b, n = after
                 u_lo, u_hi = _inverse(lo, a, b), _inverse(hi, a, b)
             out[k] = y
-            du = k1_sum * (float(r_dev[k]) - (y - float(free[0]))) - float(k1.dot(views.horizon))
+            past = hist[:k]
+            yhat = float(past @ s_rev[steps - k :])
+            du = k1_sum * (float(r_dev[k]) - (y - yhat)) - float(past @ g_rev[steps - k :])
             # The DMC sees the OUT limits mapped into u-space (as the weighting maps them).
             if rate_up > 0.0 or rate_dn > 0.0:
                 w_now = a * u if b == 1.0 else math.copysign(abs(a * u) ** b, u)
@@ -278,7 +283,7 @@ class PredictiveCheck:
             u_new = min(max(u + du, u_lo), u_hi)
             du = u_new - u
             u = u_new
-            views.advance(s_ext, du)
+            hist[k] = du
             queue.append(a * u if b == 1.0 else math.copysign(abs(a * u) ** b, u))
             last = sent[pre + k - 1]
             x = last
@@ -292,6 +297,22 @@ class PredictiveCheck:
             sent[pre + k] = min(max(x, lo), hi)
             y = phi * y + (1.0 - phi) * gain * sent[pre + k - d]
         return out
+
+    def _kernels(self, steps: int) -> tuple[FloatArray, FloatArray]:
+        """s_c[m] = s[min(m, N)] and g[m] = Σᵢ K₁[i−1]·s[min(i + m, N)] (i = 1…p), m = 0…steps−1,
+        reversed: the free response from rest, F_k[i] = Σ_{j<k} Δu_j·s[min(i + k − 1 − j, N)]
+        (induction on F_{k+1}[i] = F_k[i+1] + s_{i}·Δu_k), read at i = 0 and through K₁."""
+        got = self._kernel_cache
+        if got is not None and got[0].size >= steps:
+            return got[0][-steps:], got[1][-steps:]
+        s_ext = self.s_ext
+        last = s_ext.size - 1
+        m = np.arange(steps)
+        s_c = s_ext[np.minimum(m, last)]
+        idx = np.minimum(np.arange(1, self.p + 1)[None, :] + m[:, None], last)
+        g = s_ext[idx] @ self.k1
+        self._kernel_cache = (s_c[::-1].copy(), g[::-1].copy())
+        return self._kernel_cache
 
     @staticmethod
     def _metrics(y: FloatArray, r_dev: FloatArray, span: float) -> Forecast:

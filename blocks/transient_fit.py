@@ -34,6 +34,8 @@ from blocks.step_model import FloatArray
 TAU_GRID = 24
 GOLDEN_ITERATIONS = 16
 REFINED = 2
+FEW_DEAD_TIMES = 4
+"""Up to this many dead times at once, the regressors are built; beyond, correlations serve."""
 """Dead times refined after the grid search."""
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 
@@ -121,19 +123,35 @@ def _refine(
 def _solve(
     u: FloatArray, target: FloatArray, pre: int, ds: NDArray[np.int_], phi: float
 ) -> tuple[FloatArray, FloatArray]:
-    """SSE and K for every dead time in ``ds`` at one φ (see the module docstring)."""
+    """SSE and K for every dead time in ``ds`` at one φ (see the module docstring).
+
+    With A_d[k] = full[j0 + k − 1] and B_d = full[j0 − 1] (j0 = pre − d), the regressor is
+    z_d = A_d − φᵏ·B_d, so its products with the target and with itself are sliding correlations
+    of ``full`` — computed for every dead time at once, without building z.
+    """
     n = target.size
     m = u.size
     h = (1.0 - phi) * phi ** np.arange(m)
-    full = np.convolve(u, h)[:m]
-    k_idx = np.arange(1, n)
-    pw = phi**k_idx
-    j0 = pre - ds  # index in u of mv[0 − d]
-    # z_d[k] = Σ_{i<k} h[k−1−i]·u[j0+i] = full[j0+k−1] − φᵏ·full[j0−1]   (k ≥ 1; z_d[0] = 0)
-    z = full[j0[:, None] + k_idx[None, :] - 1] - pw[None, :] * full[j0 - 1][:, None]
+    # The first m samples of u ∗ h, by FFT (O(m log m) against the direct form's O(m²)).
+    size = 1 << (2 * m - 1).bit_length()
+    full = np.fft.irfft(np.fft.rfft(u, size) * np.fft.rfft(h, size), size)[:m]
+    pw = phi ** np.arange(1, n)
     t = target[1:]
-    szz = np.einsum("ij,ij->i", z, z)
-    szt = z @ t
+    j0 = pre - ds
+    b = full[j0 - 1]
+    if ds.size <= FEW_DEAD_TIMES:
+        # The refinement's single dead time: z itself is cheaper than the correlations.
+        z = full[j0[:, None] + np.arange(n - 1)[None, :]] - pw[None, :] * b[:, None]
+        szt = z @ t
+        szz = np.einsum("ij,ij->i", z, z)
+    else:
+        # Σₖ t_k·A_d[k], Σₖ φᵏ·A_d[k] and Σₖ A_d[k]² for every start j0 (k = 1…n−1).
+        at = np.correlate(full, t, "valid")[j0]
+        ap = np.correlate(full, pw, "valid")[j0]
+        sq = np.concatenate(([0.0], np.cumsum(full * full)))
+        aa = sq[j0 + n - 1] - sq[j0]
+        szt = at - b * float(t @ pw)
+        szz = aa - 2.0 * b * ap + b * b * float(pw @ pw)
     safe = np.where(szz > 1e-300, szz, np.inf)
     k = szt / safe
     sse = float(t @ t) - k * szt
