@@ -210,13 +210,20 @@ async def _adapted(rig: Rig) -> None:
     """A first transient, learned from: sim_a's plain DMC is unstable (its oscillation grows until
     the PV leaves its range), and what the kills below test is that a restart keeps what AWO learned."""
     await _live(rig)
-    await rig.write(f"{LOOP}/SP", _double(0.5))
+    # A live transient may be declined (the plant samples on its own clock, and that jitter can
+    # make the first slopes contradict the overshoot): then the next setpoint change, three at most.
+    for sp in (0.5, 0.0, 0.5):
+        declined = await rig.value(f"{LOOP}/DECLINED_COUNT")
+        await rig.write(f"{LOOP}/SP", _double(sp))
 
-    async def updated() -> bool:
-        n = await rig.value(f"{LOOP}/UPDATE_COUNT")
-        return isinstance(n, int) and n >= 1
+        async def decided(declined: int = declined) -> tuple[int, int] | None:
+            got = (await rig.value(f"{LOOP}/UPDATE_COUNT"), await rig.value(f"{LOOP}/DECLINED_COUNT"))
+            return got if got[0] >= 1 or got[1] > declined else None
 
-    await until(updated, 90.0, "the first weight update")
+        updates, _ = await until(decided, 90.0, "the first weight update (or a decline)")
+        if updates >= 1:
+            return
+    raise RuntimeError("three transients in a row declined on sim_a's mismatch")
 
 
 async def engine_kill(rig: Rig, rng: random.Random, i: int) -> EngineKill:

@@ -70,6 +70,28 @@ def _event(node: Node, name: str) -> dict[str, Any]:
 
 
 @pytest.mark.controller_limits(out_rate_up=RATE_PER_S, out_rate_dn=RATE_PER_S)
+async def _first_update(operator: Operator) -> None:
+    """Until AWO has made an update on sim_a's mismatch. A live transient can also be declined: the
+    plant samples on its own clock, not in lockstep with the scan, and on a loaded machine that
+    jitter can make y′'s first peak read "too slow" while the loop overshoots — contradictory
+    evidence, rightly refused. Then the next setpoint change is learned from (three at most)."""
+    for attempt, sp in enumerate((None, 0.0, 1.0)):
+        if sp is not None:
+            await _write_all_good(operator, [("FIC101/SP", double(sp))])
+        declined = await operator.value("FIC101/DECLINED_COUNT")
+
+        async def decided(declined: int = declined) -> tuple[int, int] | None:
+            got = (await operator.value("FIC101/UPDATE_COUNT"), await operator.value("FIC101/DECLINED_COUNT"))
+            return got if got[0] >= 1 or got[1] > declined else None
+
+        updates, _ = await until(
+            decided, 90.0, f"a weight update or a decline (setpoint change {attempt + 1})"
+        )
+        if updates >= 1:
+            return
+    raise AssertionError("three transients in a row declined on sim_a's mismatch")
+
+
 async def test_engine_killed_mid_transient_comes_back_as_it_was(node: Node, operator: Operator) -> None:
     """Every write answered Good before the kill is there after the restart; a, b, n, the frozen
     state and the update count are exactly what they were; the first output is within one rate
@@ -82,11 +104,7 @@ async def test_engine_killed_mid_transient_comes_back_as_it_was(node: Node, oper
         ("FIC101/SP", double(1.0)),
     ]
     await _write_all_good(operator, retained)
-
-    async def updated() -> bool:
-        return bool(await operator.value("FIC101/UPDATE_COUNT") >= 1)
-
-    await until(updated, 90.0, "the first weight update on sim_a's mismatch")
+    await _first_update(operator)
     # Frozen, so that no update can land between reading the weights and the kill (and the latch
     # itself is part of what must survive).
     loop = operator.client.get_node(ua.NodeId.from_string(f"ns={operator.ns};s=CTRL1.FIC101"))
