@@ -186,3 +186,15 @@ def test_the_discretisation_is_the_exact_zoh(tau1: float, tau2: float) -> None:
     num, den, _ = cont2discrete(([1.0], [tau1 * tau2, tau1 + tau2, 1.0]), 1.0, method="zoh")
     np.testing.assert_allclose(a, den, rtol=0, atol=1e-12)
     np.testing.assert_allclose(b, np.ravel(num)[-3:], rtol=0, atol=1e-10)
+
+
+def test_an_inverse_response_is_refused_not_fitted_with_a_wrong_gain() -> None:
+    """inverse_response (a right-half-plane zero): a SOPDT would fit its shape with k = 2.08 where
+    the plant's gain is 1.2; the PV first moving against the setpoint in transients that start at
+    rest says no FOPDT or SOPDT describes it, and nothing is suggested."""
+    path = SCENARIOS / "inverse_response.yaml"
+    cfg = load_scenario(path)
+    res = run_scenario(cfg, path.parent)
+    _, theta = model_k_theta(cfg, path.parent)
+    found = identify(res.trend, cfg.scan_period_s, dead_time_grid(theta, cfg.scan_period_s))
+    assert not found.ok and found.refused.startswith("inverse response")

@@ -78,6 +78,8 @@ OUTLIER_FACTOR = 2.5
 """A window whose RMS error exceeds this many times the median of the others' is left out (one
 at a time, the worst first, refitting after each)."""
 MIN_WINDOWS = 2
+WRONG_WAY = 0.05
+"""A PV that first moves against the setpoint change by more than this share of it (beyond noise)."""
 TAU_GRID = 40
 MAX_DEAD_TIME = 90
 SOPDT_SSE_RATIO = 0.5
@@ -434,16 +436,35 @@ def identify(trend: Mapping[str, FloatArray], ts_s: float, d_max: int) -> Identi
     found = second if second is not None else dataclasses.replace(found, method=f"{FOPDT_METHOD} ({why})")
     if not found.nrmse <= MAX_NRMSE:
         return _refuse(found, f"the fit leaves {found.nrmse:.0%} of the output unexplained")
+    why = _structure_refusal(found, y, sp, all_wins, sigma, tau_max_s)
+    return _refuse(found, why) if why else found
+
+
+def _structure_refusal(
+    found: Identified,
+    y: FloatArray,
+    sp: FloatArray,
+    wins: Sequence[tuple[int, int]],
+    sigma: float,
+    tau_max_s: float,
+) -> str:
+    """Why a fit that explains the output is still not the plant ("" if it is)."""
+    at_rest, wrong = _wrong_way(y, sp, wins, sigma)
+    if at_rest >= MIN_WINDOWS and 2 * wrong > at_rest:
+        # A non-minimum-phase plant: a FOPDT or SOPDT fits its shape only by a wrong gain.
+        return (
+            f"inverse response: the PV first moved against the setpoint in {wrong} of {at_rest}"
+            " transients started at rest; no FOPDT or SOPDT describes it"
+        )
     if found.tau_s >= 0.95 * 1.5 * tau_max_s:
         # The response never bends inside the transients: only K/τ is seen, not K and τ apart.
-        return _refuse(
-            found,
+        return (
             f"the time constant is longer than the transients show (τ at its bound {found.tau_s:.4g} s):"
-            f" integrating-like, K/τ = {found.k / found.tau_s:.4g}/s",
+            f" integrating-like, K/τ = {found.k / found.tau_s:.4g}/s"
         )
     if not found.condition <= MAX_CONDITION:
-        return _refuse(found, f"the gain is badly determined (condition number {found.condition:.3g})")
-    return found
+        return f"the gain is badly determined (condition number {found.condition:.3g})"
+    return ""
 
 
 def _second_order(
@@ -507,6 +528,26 @@ def _spread(y: FloatArray, wins: Sequence[tuple[int, int]]) -> float:
 def _nrmse(y: FloatArray, wins: Sequence[tuple[int, int]], sse: float) -> float:
     spread = _spread(y, wins)
     return math.sqrt(sse / sum(e - s - 1 for s, e in wins)) / spread if spread > 0 else math.inf
+
+
+def _wrong_way(
+    y: FloatArray, sp: FloatArray, wins: Sequence[tuple[int, int]], sigma: float
+) -> tuple[int, int]:
+    """(transients that started at rest, those of them whose PV then moved against the setpoint
+    change, in the first quarter of the window, by more than 5 % of it plus four noise deviations —
+    the mark of an inverse response). At rest: the last ten samples before the change within that
+    band of the old setpoint; a loop still oscillating at the change moves any way at all."""
+    at_rest = wrong = 0
+    for s, e in wins:
+        dr = float(sp[s] - sp[s - 1])
+        band = WRONG_WAY * abs(dr) + 4.0 * sigma
+        if dr == 0.0 or float(np.max(np.abs(y[max(s - 10, 0) : s] - sp[s - 1]))) > band:
+            continue
+        at_rest += 1
+        early = math.copysign(1.0, dr) * (y[s : s + max((e - s) // 4, 2)] - y[s])
+        if float(np.min(early)) < -band:
+            wrong += 1
+    return at_rest, wrong
 
 
 def _refuse(found: Identified, why: str) -> Identified:
