@@ -7,9 +7,10 @@ The weight updater asks this gate at its two update points (ALGORITHM.md §2–3
   on must beat the forecast without it. An update that comes too late to cut the overshoot would
   only slow the return and cost IAE: it is kept for the staged decision instead. Where the
   transient so far identifies no model (a ramp: gain and time constant not yet separable; or a
-  loop not at rest at the change), an update that lowers the loop gain is applied, as the paper's
-  online update is — an unstable first transient cannot wait — and the reactive guard stands
-  behind it; any other waits for the transient's end.
+  loop not at rest at the change), only the gain part of an update that lowers the loop gain is
+  applied, as the paper's online update is — an unstable first transient cannot wait — and the
+  reactive guard stands behind it; a dead-time shift, and any other update, waits for the
+  transient's end.
 - **staged**, at the end of a transient: the next transient must be forecast better with the
   candidate than without it, and (``confirm``) the next complete transient, run with the same
   weights, must find an update that agrees — same side of the current a, within
@@ -104,9 +105,13 @@ class UpdateGate:
         if verdict is None:
             # Too little of the transient to identify a model (a ramp so far), or a loop that was
             # not at rest: a transient going badly is all the evidence there is. A lower loop gain
-            # is the safe side of that evidence (and an unstable first transient cannot wait);
-            # a dead-time shift alone is not — the onsets of a higher-order plant mislead it.
-            return proposal[0] < st.a
+            # is the safe side of that evidence (and an unstable first transient cannot wait); a
+            # dead-time shift is not — the onsets of a higher-order plant mislead it — so only the
+            # gain part applies now, and the shift waits for the transient's end.
+            if proposal[0] >= st.a:
+                return False
+            st.proposal = (proposal[0], proposal[1], st.n)
+            return True
         return verdict.kind == APPLY
 
     def staged(self, st: WeightUpdaterState, inputs: Inputs) -> bool:
