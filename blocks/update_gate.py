@@ -9,8 +9,8 @@ The weight updater asks this gate at its two update points (ALGORITHM.md §2–3
   transient so far identifies no model (a ramp: gain and time constant not yet separable; or a
   loop not at rest at the change), only the gain part of an update that lowers the loop gain is
   applied, as the paper's online update is — an unstable first transient cannot wait — and the
-  reactive guard stands behind it; a dead-time shift, and any other update, waits for the
-  transient's end.
+  reactive guard stands behind it; a dead-time shift is left to a later transient, and any
+  other update waits for the transient's end.
 - **staged**, at the end of a transient: the next transient must be forecast better with the
   candidate than without it, and (``confirm``) the next complete transient, run with the same
   weights, must find an update that agrees — same side of the current a, within
@@ -107,7 +107,8 @@ class UpdateGate:
             # not at rest: a transient going badly is all the evidence there is. A lower loop gain
             # is the safe side of that evidence (and an unstable first transient cannot wait); a
             # dead-time shift is not — the onsets of a higher-order plant mislead it — so only the
-            # gain part applies now, and the shift waits for the transient's end.
+            # gain part applies now; a later transient proposes the shift again, and it is judged
+            # then, with a model.
             if proposal[0] >= st.a:
                 return False
             st.proposal = (proposal[0], proposal[1], st.n)
