@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable
 from importlib.metadata import PackageNotFoundError, version
 
-from bench import closed_loop, durable, faults, fuzz, history, link, live, qp, secure
+from bench import closed_loop, durable, faults, fuzz, history, link, live, qp, scale, secure
 from bench.timing import Section
 
 BENCHMARKS: dict[str, Callable[[], Section]] = {
@@ -28,6 +28,7 @@ BENCHMARKS: dict[str, Callable[[], Section]] = {
     "history": history.run,
     "faults": faults.run,
     "durable": durable.run,
+    "scale": scale.run,
 }
 
 
