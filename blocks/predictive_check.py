@@ -154,7 +154,8 @@ class PredictiveCheck:
         self.overshoot_tol = float(overshoot_tol)
         self.gain = float(gain)
         self.record_size = self.window + self.d_max + 2
-        self._kernel_cache: tuple[FloatArray, FloatArray] | None = None
+        # A forecast is never longer than the record (judge: max(window, scans recorded)).
+        self._s_rev, self._g_rev = _kernels(self.s_ext, self.k1, self.p, self.record_size)
 
     def new_record(self) -> TransientRecord:
         return TransientRecord(self.record_size)
@@ -162,7 +163,9 @@ class PredictiveCheck:
     def identify(self, rec: TransientRecord, cut_short: bool = False) -> Verdict:
         """The FOPDT of the transient recorded so far: kind FOUND with the fit, or UNPREDICTABLE.
         ``cut_short``: this scan is already the next setpoint change, and is left out."""
-        got = rec.since_start(self.d_max + 1, cut_short)
+        return self._identify(rec.since_start(self.d_max + 1, cut_short))
+
+    def _identify(self, got: tuple[FloatArray, FloatArray, FloatArray, FloatArray, int] | None) -> Verdict:
         if got is None:
             return Verdict(UNPREDICTABLE)
         _, y, r, mv, pre = got
@@ -190,9 +193,9 @@ class PredictiveCheck:
         """APPLY, STAGE (online only: it cannot help this transient, try at its end), DECLINE, or
         UNPREDICTABLE. ``limits`` = (out_hi, out_lo, rate_up, rate_dn): plant units, rates per
         second (0: none); ``cut_short`` as for :meth:`identify`."""
-        found = self.identify(rec, cut_short)
-        fit = found.fit
         got = rec.since_start(self.d_max + 1, cut_short)
+        found = self._identify(got)
+        fit = found.fit
         if fit is None or got is None:
             return found
         _, y, r, mv, pre = got
@@ -299,20 +302,8 @@ class PredictiveCheck:
         return out
 
     def _kernels(self, steps: int) -> tuple[FloatArray, FloatArray]:
-        """s_c[m] = s[min(m, N)] and g[m] = Σᵢ K₁[i−1]·s[min(i + m, N)] (i = 1…p), m = 0…steps−1,
-        reversed: the free response from rest, F_k[i] = Σ_{j<k} Δu_j·s[min(i + k − 1 − j, N)]
-        (induction on F_{k+1}[i] = F_k[i+1] + s_{i}·Δu_k), read at i = 0 and through K₁."""
-        got = self._kernel_cache
-        if got is not None and got[0].size >= steps:
-            return got[0][-steps:], got[1][-steps:]
-        s_ext = self.s_ext
-        last = s_ext.size - 1
-        m = np.arange(steps)
-        s_c = s_ext[np.minimum(m, last)]
-        idx = np.minimum(np.arange(1, self.p + 1)[None, :] + m[:, None], last)
-        g = s_ext[idx] @ self.k1
-        self._kernel_cache = (s_c[::-1].copy(), g[::-1].copy())
-        return self._kernel_cache
+        """The last ``steps`` of the reversed kernels made at construction (see :func:`_kernels`)."""
+        return self._s_rev[-steps:], self._g_rev[-steps:]
 
     @staticmethod
     def _metrics(y: FloatArray, r_dev: FloatArray, span: float) -> Forecast:
@@ -321,6 +312,17 @@ class PredictiveCheck:
         overshoot = max(0.0, float(np.max(direction * (y - final)))) / span
         iae = float(np.sum(np.abs(r_dev - y))) / span
         return Forecast(overshoot, iae)
+
+
+def _kernels(s_ext: FloatArray, k1: FloatArray, p: int, steps: int) -> tuple[FloatArray, FloatArray]:
+    """s_c[m] = s[min(m, N)] and g[m] = Σᵢ K₁[i−1]·s[min(i + m, N)] (i = 1…p), m = 0…steps−1,
+    reversed: the free response from rest, F_k[i] = Σ_{j<k} Δu_j·s[min(i + k − 1 − j, N)]
+    (induction on F_{k+1}[i] = F_k[i+1] + s_{i}·Δu_k), read at i = 0 and through K₁."""
+    last = s_ext.size - 1
+    m = np.arange(steps)
+    s_c = s_ext[np.minimum(m, last)]
+    g = s_ext[np.minimum(np.arange(1, p + 1)[None, :] + m[:, None], last)] @ k1
+    return s_c[::-1].copy(), g[::-1].copy()
 
 
 def _inverse(w: float, a: float, b: float) -> float:

@@ -61,7 +61,6 @@ def _run(args: argparse.Namespace, path: Path, cfg: ScenarioConfig, m: MapGrid) 
         ),
     )
     out = Path(args.out) if args.out else Path("out") / "map" / cfg.scenario
-    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     rows = robustness.run_map(
         cfg,
@@ -72,6 +71,7 @@ def _run(args: argparse.Namespace, path: Path, cfg: ScenarioConfig, m: MapGrid) 
         progress=robustness.progress_bar(),
     )
     elapsed = time.perf_counter() - t0
+    out.mkdir(parents=True, exist_ok=True)  # only once there is something to write
     robustness_report.write_csv(rows, out / "cases.csv")
     robustness_report.write_json(cfg.scenario, grid, rows, out / "map.json", {"elapsed_s": elapsed})
     pngs = robustness_report.write_heatmaps(rows, grid, out, cfg.scenario)

@@ -90,20 +90,22 @@ def axes(
 ) -> Grid:
     """A :class:`Grid` from the axes as text (:mod:`configs.grid`); ``names`` are what the five are
     called where they came from (flags or config fields), for the error."""
-    parsed: list[Any] = []
-    for name, text, how in zip(
-        names,
-        (gain, tau, theta, structural),
-        ({}, {}, {"integer": True, "positive": False}, None),
-        strict=False,
-    ):
+
+    def read(i: int, parse: Callable[[], Any]) -> Any:
         try:
-            parsed.append(parse_fractions(text) if how is None else parse_axis(text, **how))
+            return parse()
         except ValueError as e:
-            raise GridError(f"{name}: {e}") from None
+            raise GridError(f"{names[i]}: {e}") from None
+
     if noise_seeds < 1:
         raise GridError(f"{names[4]}: expected at least 1, got {noise_seeds}")
-    return Grid(parsed[0], parsed[1], parsed[2], parsed[3], noise_seeds)
+    return Grid(
+        read(0, lambda: parse_axis(gain)),
+        read(1, lambda: parse_axis(tau)),
+        read(2, lambda: parse_axis(theta, integer=True, positive=False)),
+        read(3, lambda: parse_fractions(structural)),
+        noise_seeds,
+    )
 
 
 def case_config(cfg: ScenarioConfig, case: Case) -> ScenarioConfig:
@@ -121,7 +123,9 @@ def case_config(cfg: ScenarioConfig, case: Case) -> ScenarioConfig:
         )
     theta_case = theta + case.theta * ts
     if theta_case < 0.0:
-        raise GridError(f"--theta: {case.theta} samples makes the dead time negative ({theta_case:g} s)")
+        raise GridError(
+            f"theta: {case.theta} samples makes the plant's dead time negative ({theta_case:g} s)"
+        )
     kw = {"k": k * case.gain, "theta_s": theta_case}
     if case.structural > 0.0 or tau2 is not None:
         t1 = tau * case.tau
