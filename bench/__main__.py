@@ -15,8 +15,11 @@ import time
 from collections.abc import Callable
 from importlib.metadata import PackageNotFoundError, version
 
+from threadpoolctl import threadpool_info
+
 from bench import closed_loop, durable, faults, fuzz, history, link, live, qp, scale, secure
 from bench.timing import Section
+from runtime.graph.threads import single_threaded_blas
 
 BENCHMARKS: dict[str, Callable[[], Section]] = {
     "closed_loop": closed_loop.run,
@@ -48,7 +51,15 @@ def header() -> list[str]:
         "softdcs bench",
         f"machine: {platform.platform()} ({platform.machine()}), {cpus} CPUs ({usable} usable)",
         f"python:  {platform.python_implementation()} {platform.python_version()}; {libs}",
+        f"BLAS:    {blas_threads()}",
     ]
+
+
+def blas_threads() -> str:
+    """The BLAS libraries loaded and their thread counts, as the figures below were computed."""
+    libs = [i for i in threadpool_info() if i.get("user_api") == "blas"]
+    text = ", ".join(f"{i['internal_api']} {i['version']} × {i['num_threads']} thread(s)" for i in libs)
+    return text or "none loaded"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -77,4 +88,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # The bench is an entry point like ``softdcs``: its processes compute with one BLAS thread.
+    with single_threaded_blas():
+        sys.exit(main())

@@ -36,6 +36,7 @@ from runtime.cli import pki as pki_cli
 from runtime.cli import retain as retain_cli
 from runtime.cli import run as run_cli
 from runtime.cli import users as users_cli
+from runtime.graph.threads import single_threaded_blas
 from runtime.studies import report
 from runtime.studies.study import run_study, short_table, write_study
 
@@ -147,7 +148,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    with single_threaded_blas():
+        return _main(list(sys.argv[1:] if argv is None else argv))
+
+
+def _main(argv: list[str]) -> int:
     if argv and argv[0] == "plant":
         from plant_sim.server import main as plant_main
 

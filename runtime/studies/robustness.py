@@ -39,6 +39,7 @@ import numpy as np
 from configs.grid import parse_axis, parse_fractions
 from configs.schema import FopdtModel, ScenarioConfig, SopdtModel
 from plant_sim.config import FopdtPlant, SopdtPlant
+from runtime.graph.threads import single_threaded_blas
 from runtime.studies import analysis
 from runtime.studies.goal import harms
 from runtime.studies.sim import run_scenario
@@ -185,8 +186,12 @@ def _verdict(awo_stable: bool, dmc_stable: bool, harmed: bool, iae_awo: float, i
 
 
 def run_chunk(cfg: ScenarioConfig, base_dir: Path, cases: Sequence[Case]) -> list[dict[str, Any]]:
-    """A task: several cases, in order (what a worker process or a dask worker runs)."""
-    return [run_case(cfg, base_dir, c) for c in cases]
+    """A task: several cases, in order (what a worker process or a dask worker runs).
+
+    With one BLAS thread (:mod:`runtime.graph.threads`): a dask worker is nobody's entry point here.
+    """
+    with single_threaded_blas():
+        return [run_case(cfg, base_dir, c) for c in cases]
 
 
 Progress = Callable[[int, int], None]
