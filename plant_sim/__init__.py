@@ -3,7 +3,8 @@
 - :mod:`plant_sim.models`: continuous plants as frozen dataclasses (:class:`Fopdt`, :class:`Sopdt`,
   :class:`TransferFunction`), dead time in seconds.
 - :mod:`plant_sim.discrete`: :class:`DiscretePlant`, their exact zero-order-hold sampling, fractional
-  dead times included, built on scipy state space (independently of the DMC's step-response code).
+  dead times included, on state space and a matrix exponential (independently of the DMC's step-response
+  code, and without scipy).
 - :mod:`plant_sim.simulator`: :class:`PlantSimulator`, the field device: noise, disturbances, input
   nonlinearity, bad-write handling and snapshot/restore.
 """

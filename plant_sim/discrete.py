@@ -1,8 +1,12 @@
 r"""Exact zero-order-hold discretisation of a continuous plant with a (possibly fractional) dead time.
 
 Deliberately independent of the DMC's step-response code, which uses closed-form exponentials: here
-the rational part goes through :func:`scipy.signal.tf2ss` and :func:`scipy.linalg.expm`, so a bug in one
-cannot hide in the other.
+the rational part goes through a state-space realisation (:mod:`plant_sim.models`) and a matrix
+exponential, so a bug in one cannot hide in the other. The exponential is :func:`expm`, a Padé
+approximant with scaling and squaring on numpy alone; the tests check it against
+:func:`scipy.linalg.expm`. Not scipy's own: importing :mod:`scipy.linalg` costs the plant server a
+quarter of a second, and each of its LAPACK calls took 0.3–2.5 ms instead of 15 µs on a loaded
+two-core machine (its OpenBLAS threads waiting for a core), 2 s for 500 units.
 
 Timing convention
 -----------------
@@ -51,7 +55,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from plant_sim.models import PlantModel
 
@@ -78,13 +81,68 @@ class PlantState:
     u_history: tuple[float, ...]
 
 
+# Higham (2005), "The scaling and squaring method for the matrix exponential revisited", Table 2.3:
+# the largest 1-norm for which the [m/m] Padé approximant is accurate to double precision, and the
+# coefficients b_0..b_m of its numerator.
+_PADE_THETA = ((3, 1.495585217958292e-2), (5, 2.539398330063230e-1), (7, 9.504178996162932e-1),
+               (9, 2.097847961257068e0))  # fmt: skip
+_THETA_13 = 5.371920351148152
+_PADE_B = {
+    3: (120.0, 60.0, 12.0, 1.0),
+    5: (30240.0, 15120.0, 3360.0, 420.0, 30.0, 1.0),
+    7: (17297280.0, 8648640.0, 1995840.0, 277200.0, 25200.0, 1512.0, 56.0, 1.0),
+    9: (17643225600.0, 8821612800.0, 2075673600.0, 302702400.0, 30270240.0, 2162160.0, 110880.0,
+        3960.0, 90.0, 1.0),
+    13: (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0,
+         129060195264000.0, 10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0,
+         40840800.0, 960960.0, 16380.0, 182.0, 1.0),
+}  # fmt: skip
+
+
+def expm(a: np.ndarray) -> np.ndarray:
+    r"""The matrix exponential :math:`e^{A}` of a square float matrix (Higham 2005).
+
+    .. math:: e^{A} = \left(r_m(A / 2^s)\right)^{2^s}, \qquad r_m = (V - U)^{-1}(V + U)
+
+    with the [m/m] Padé approximant :math:`r_m` of the lowest degree :math:`m \in \{3, 5, 7, 9\}`
+    whose bound covers :math:`\lVert A \rVert_1`, else :math:`m = 13` and the least :math:`s \ge 0`
+    with :math:`\lVert A / 2^s \rVert_1 \le \theta_{13}`. :math:`U` holds the odd powers of the
+    numerator, :math:`V` the even ones.
+    """
+    n = a.shape[0]
+    ident = np.eye(n)
+    norm = float(np.linalg.norm(a, 1)) if n else 0.0
+    for m, theta in _PADE_THETA:
+        if norm <= theta:
+            b = _PADE_B[m]
+            a2 = a @ a
+            powers = [ident, a2]
+            while len(powers) <= m // 2:
+                powers.append(powers[-1] @ a2)
+            u = a @ sum(b[2 * i + 1] * p for i, p in enumerate(powers))
+            v = sum(b[2 * i] * p for i, p in enumerate(powers))
+            return np.linalg.solve(v - u, v + u)
+    s = max(0, math.ceil(math.log2(norm / _THETA_13)))
+    a = a / 2.0**s
+    b = _PADE_B[13]
+    a2 = a @ a
+    a4 = a2 @ a2
+    a6 = a2 @ a4
+    u = a @ (a6 @ (b[13] * a6 + b[11] * a4 + b[9] * a2) + b[7] * a6 + b[5] * a4 + b[3] * a2 + b[1] * ident)
+    v = a6 @ (b[12] * a6 + b[10] * a4 + b[8] * a2) + b[6] * a6 + b[4] * a4 + b[2] * a2 + b[0] * ident
+    r: np.ndarray = np.linalg.solve(v - u, v + u)
+    for _ in range(s):
+        r = r @ r
+    return r
+
+
 def _zoh_integral(a: np.ndarray, b: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
     r""":math:`(e^{At}, \int_0^t e^{A\sigma} d\sigma\, B)` from one matrix exponential (Van Loan)."""
     n, m = b.shape
     aug = np.zeros((n + m, n + m))
     aug[:n, :n] = a * t
     aug[:n, n:] = b * t
-    e = scipy.linalg.expm(aug)
+    e = expm(aug)
     return e[:n, :n], e[:n, n:]
 
 

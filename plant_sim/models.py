@@ -8,8 +8,9 @@ Every model is a frozen dataclass of plain floats, validated on construction, wi
 ``TransferFunction``    :math:`G(s) = e^{-\theta s} N(s) / D(s)`, proper
 ======================  ====================================================================
 
-``to_state_space()`` returns :math:`(A, B, C, D)` of the delay-free rational part, always through
-:func:`scipy.signal.tf2ss`, so that all three kinds are discretised by the same code
+``to_state_space()`` returns :math:`(A, B, C, D)` of the delay-free rational part, always in the
+controllable canonical form of :func:`scipy.signal.tf2ss` (without importing it), so that all three
+kinds are discretised by the same code
 (:mod:`plant_sim.discrete`). The dead time ``theta_s`` is kept apart because no finite state-space
 realisation represents it exactly. Invalid parameters raise :class:`ValueError` naming the field and
 the value.
@@ -21,7 +22,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.signal
 
 StateSpace = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 """``(A, B, C, D)`` as 2-D float arrays, shapes ``(n, n), (n, 1), (1, n), (1, 1)``."""
@@ -44,17 +44,34 @@ def _require_nonzero_gain(value: float) -> None:
 
 
 def _state_space(num: tuple[float, ...], den: tuple[float, ...]) -> StateSpace:
-    """Controllable canonical realisation of ``num/den`` (descending powers of s).
+    r"""Controllable canonical realisation of ``num/den`` (descending powers of s).
 
-    A static gain (``len(den) == 1``) gets zero states: :func:`scipy.signal.tf2ss` would add a
-    dummy state with ``A = [[0]]`` that makes the steady state singular.
+    With :math:`a_i = \text{den}_i / \text{den}_0` and the numerator padded with leading zeros to
+    :math:`b_0 \dots b_n` (:math:`b_i = \text{num}_i / \text{den}_0`):
+
+    .. math::
+
+        A = \begin{bmatrix} -a_1 & \cdots & -a_{n-1} & -a_n \\ & I_{n-1} & & 0 \end{bmatrix}, \quad
+        B = e_1, \quad C = [\,b_i - b_0 a_i\,]_{i=1..n}, \quad D = b_0
+
+    — :func:`scipy.signal.tf2ss`'s form, computed in the same order (the tests check the two equal
+    to the bit) without importing :mod:`scipy.signal`, which is most of the plant server's import
+    time. A static gain (``len(den) == 1``) gets zero states: ``tf2ss`` would add a dummy state with
+    ``A = [[0]]`` that makes the steady state singular. Leading zeros of ``num`` are dropped first
+    (``tf2ss`` would warn about them; it also drops, with that warning, leading coefficients below
+    1e-14 of ``den[0]``, which are kept here).
     """
     if len(den) == 1:
         return (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[num[-1] / den[0]]]))
-    # tf2ss warns about leading zeros in num ("badly conditioned"), which a proper TF may carry.
     first = next(i for i, c in enumerate(num) if c != 0.0)
-    a, b, c, d = scipy.signal.tf2ss(np.asarray(num[first:], dtype=float), np.asarray(den, dtype=float))
-    return (np.atleast_2d(a), np.atleast_2d(b), np.atleast_2d(c), np.atleast_2d(d))
+    den_n = np.asarray(den, dtype=float) / den[0]
+    num_n = np.zeros(len(den))
+    num_n[len(den) - len(num) + first :] = np.asarray(num[first:], dtype=float) / den[0]
+    n = len(den) - 1
+    a = np.vstack((-den_n[1:], np.eye(n - 1, n)))
+    b = np.eye(n, 1)
+    c = (num_n[1:] - num_n[0] * den_n[1:]).reshape(1, n)
+    return (a, b, c, np.array([[num_n[0]]]))
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,7 +107,7 @@ class Fopdt:
         return False
 
     def to_state_space(self) -> StateSpace:
-        r"""``(A, B, C, D)`` of :math:`k/(\tau s + 1)`, via :func:`scipy.signal.tf2ss`."""
+        r"""``(A, B, C, D)`` of :math:`k/(\tau s + 1)`, in controllable canonical form."""
         return _state_space((self.k,), (self.tau_s, 1.0))
 
 
@@ -137,7 +154,7 @@ class Sopdt:
         return (self.tau_s, self.tau_s if self.tau2_s is None else self.tau2_s)
 
     def to_state_space(self) -> StateSpace:
-        r"""``(A, B, C, D)`` of :math:`k/((\tau s + 1)(\tau_2 s + 1))`, via :func:`scipy.signal.tf2ss`."""
+        r"""``(A, B, C, D)`` of :math:`k/((\tau s + 1)(\tau_2 s + 1))`, in controllable canonical form."""
         tau, tau2 = self.time_constants_s
         return _state_space((self.k,), (tau * tau2, tau + tau2, 1.0))
 
@@ -211,7 +228,7 @@ class TransferFunction:
         return self.num[-1] / self.den[-1]
 
     def to_state_space(self) -> StateSpace:
-        """``(A, B, C, D)`` of :math:`N(s)/D(s)` via :func:`scipy.signal.tf2ss`; a static gain has none."""
+        """``(A, B, C, D)`` of :math:`N(s)/D(s)` in controllable canonical form; a static gain has none."""
         return _state_space(self.num, self.den)
 
 

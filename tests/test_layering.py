@@ -280,13 +280,14 @@ def test_a_forbidden_arrow_is_caught(tmp_path: Path, module: str, source: str, f
     assert not _allowed(module, forbidden)
 
 
-def _loaded_by(statement: str) -> list[str]:
+def _loaded_by(statement: str, tops: tuple[str, ...] = PROJECT) -> list[str]:
+    """The modules of these top-level packages that ``statement`` loads in a fresh interpreter."""
     code = f"import sys, json; {statement}; print(json.dumps(sorted(sys.modules)))"
     out = subprocess.run(
         [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True, timeout=60
     )
     loaded: list[str] = json.loads(out.stdout.strip().splitlines()[-1])
-    return [m for m in loaded if m.split(".")[0] in PROJECT]
+    return [m for m in loaded if m.split(".")[0] in tops]
 
 
 def test_the_plant_server_loads_nothing_of_the_controller() -> None:
@@ -295,6 +296,19 @@ def test_the_plant_server_loads_nothing_of_the_controller() -> None:
     loaded = _loaded_by("import plant_sim.server")
     assert "plant_sim.server" in loaded
     assert [m for m in loaded if m.split(".")[0] in ("blocks", "runtime", "configs")] == []
+
+
+def test_the_plant_server_loads_no_scipy() -> None:
+    """Nothing heavy it does not need (issue 10: the plant's start is mostly imports): no scipy, no
+    plotting, no dask; numpy, pydantic and asyncua it does need."""
+    loaded = _loaded_by("import plant_sim.server", ("scipy", "matplotlib", "dask", "numpy", "pydantic"))
+    assert {m.split(".")[0] for m in loaded} == {"numpy", "pydantic"}
+
+
+def test_the_softdcs_command_loads_nothing_before_it_dispatches() -> None:
+    """``softdcs plant`` goes to plant_sim without the controller's modules being imported first:
+    the command's module imports nothing of the project at its top."""
+    assert _loaded_by("import runtime.cli.main") == ["runtime", "runtime.cli", "runtime.cli.main"]
 
 
 def test_the_gateway_process_loads_no_engine() -> None:

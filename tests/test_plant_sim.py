@@ -23,6 +23,7 @@ from plant_sim import (
     TransferFunction,
     split_dead_time,
 )
+from plant_sim.discrete import expm
 
 # -- closed-form unit step responses of the delay-free parts, t >= 0 -----------------------------------
 
@@ -175,6 +176,103 @@ def test_fractional_dead_time_matrices() -> None:
     np.testing.assert_allclose(frac.b1 + frac.b2, whole.b2, rtol=1e-12, atol=1e-15)
     assert np.all(whole.b1 == 0.0)
     np.testing.assert_array_equal(frac.ad, whole.ad)
+
+
+# -- against scipy: the realisation and the exponential plant_sim took from it before issue 10 ---------
+
+# Every kind and shape: lags, fractional and zero dead times, a negative and a biproper TF, leading
+# zeros, an integrator, a static gain, four states (the numpy variant), light damping, and a stiff
+# plant (time constants 0.0033 s and 150 s) whose Van Loan matrix needs ten squarings.
+SCIPY_CASES: list[tuple[PlantModel, float]] = [
+    (Fopdt(2.8, 36.0, 10.0), 1.0),
+    (Fopdt(-0.7, 0.05, 0.0), 0.5),
+    (Fopdt(3.0, 5000.0, 2.2), 0.1),
+    (Sopdt(1.5, 20.0, 8.0, 2.5), 1.0),
+    (Sopdt(2.0, 0.3, 30.0, 7.7), 0.2),
+    (Sopdt(1.0, 10.0, None, 0.0), 1.0),
+    (TransferFunction((0.5, 1.0), (12.0, 7.0, 1.0), 0.4), 1.0),
+    (TransferFunction((1.0, 3.0, 3.0), (-1.0, -2.0, -1.0), 1.5), 1.0),
+    (TransferFunction((0.0, 0.0, 1.0), (5.0, 1.0, 0.0)), 1.0),
+    (TransferFunction((4.0,), (2.0,), 3.0), 1.0),
+    (TransferFunction((1.0, 2.0, 3.0, 4.0), (2.0, 9.0, 13.0, 6.0, 1.0), 0.7), 0.3),
+    (TransferFunction((1.0,), (1.0, 0.2, 4.0)), 1.0),
+    (TransferFunction((1.0,), (1.0, 300.0, 2.0)), 10.0),
+]
+SCIPY_IDS = [f"{type(m).__name__}{i}" for i, (m, _) in enumerate(SCIPY_CASES)]
+
+
+def _scipy_state_space(model: PlantModel) -> tuple[np.ndarray, ...]:
+    """(A, B, C, D) as plant_sim.models made them with scipy.signal.tf2ss."""
+    import scipy.signal
+
+    if isinstance(model, Fopdt):
+        num, den = (model.k,), (model.tau_s, 1.0)
+    elif isinstance(model, Sopdt):
+        tau, tau2 = model.time_constants_s
+        num, den = (model.k,), (tau * tau2, tau + tau2, 1.0)
+    else:
+        num, den = model.num, model.den
+    if len(den) == 1:
+        return (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[num[-1] / den[0]]]))
+    first = next(i for i, x in enumerate(num) if x != 0.0)
+    return tuple(np.atleast_2d(m) for m in scipy.signal.tf2ss(np.asarray(num[first:]), np.asarray(den)))
+
+
+def _scipy_zoh(model: PlantModel, ts_s: float) -> tuple[np.ndarray, ...]:
+    """(Ad, B1, B2) as plant_sim.discrete made them: scipy.linalg.expm of the Van Loan matrices."""
+    import scipy.linalg
+
+    a, b, _, _ = _scipy_state_space(model)
+    n = a.shape[0]
+
+    def vanloan(t: float) -> tuple[np.ndarray, np.ndarray]:
+        aug = np.zeros((n + 1, n + 1))
+        aug[:n, :n], aug[:n, n:] = a * t, b * t
+        e = scipy.linalg.expm(aug)
+        return e[:n, :n], e[:n, n:]
+
+    _, eps = split_dead_time(model.theta_s, ts_s)
+    ad, _ = vanloan(ts_s)
+    phi_late, gamma_late = vanloan((1.0 - eps) * ts_s)
+    _, gamma_early = vanloan(eps * ts_s)
+    return ad, phi_late @ gamma_early, gamma_late
+
+
+def _relative_gap(got: np.ndarray, want: np.ndarray) -> float:
+    """Largest elementwise difference over the largest magnitude (at least 1)."""
+    if want.size == 0:
+        return 0.0 if got.shape == want.shape else math.inf
+    return float(np.max(np.abs(got - want))) / max(1.0, float(np.max(np.abs(want))))
+
+
+@pytest.mark.parametrize(("model", "ts_s"), SCIPY_CASES, ids=SCIPY_IDS)
+def test_realisation_is_scipy_tf2ss_to_the_bit(model: PlantModel, ts_s: float) -> None:
+    """to_state_space() is scipy.signal.tf2ss's controllable canonical form, bit for bit."""
+    for got, want in zip(model.to_state_space(), _scipy_state_space(model), strict=True):
+        assert got.shape == want.shape
+        np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize(("model", "ts_s"), SCIPY_CASES, ids=SCIPY_IDS)
+def test_discretisation_agrees_with_scipy_expm(model: PlantModel, ts_s: float) -> None:
+    """Ad, B1 and B2 equal the scipy.linalg.expm path's to 1e-12 of their scale."""
+    plant = DiscretePlant(model, ts_s)
+    for got, want in zip((plant.ad, plant.b1, plant.b2), _scipy_zoh(model, ts_s), strict=True):
+        assert got.shape == want.shape
+        assert _relative_gap(got, want) <= 1e-12
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 8])
+@pytest.mark.parametrize("scale", [0.0, 1e-6, 1e-2, 0.2, 1.0, 3.0, 8.0, 40.0])
+def test_expm_agrees_with_scipy(n: int, scale: float) -> None:
+    """expm of random matrices over every Padé degree and up to several squarings, against scipy's."""
+    import scipy.linalg
+
+    rng = np.random.default_rng(n * 1000 + round(scale * 100))
+    # A stable random matrix (shifted left by its spectral abscissa) so that e^A stays of order one.
+    a = rng.standard_normal((n, n))
+    a = scale * (a - (max(np.linalg.eigvals(a).real) + 0.5) * np.eye(n)) / max(1.0, np.linalg.norm(a, 1))
+    assert _relative_gap(expm(a), scipy.linalg.expm(a)) <= 1e-12
 
 
 # -- steady state ---------------------------------------------------------------------------------------
