@@ -1,8 +1,11 @@
 r"""Exact zero-order-hold discretisation of a continuous plant with a (possibly fractional) dead time.
 
 Deliberately independent of the DMC's step-response code, which uses closed-form exponentials: here
-the rational part goes through :func:`scipy.signal.tf2ss` and :func:`scipy.linalg.expm`, so a bug in one
-cannot hide in the other.
+the rational part goes through a state-space realisation (:mod:`plant_sim.models`) and
+:func:`scipy.linalg.expm`, so a bug in one cannot hide in the other. Only :mod:`scipy.linalg` is
+loaded (a quarter of a second of the plant server's start; :mod:`scipy.signal` would be 1.4 s). Its
+LAPACK calls are ≈ 20 µs with one BLAS thread, as ``softdcs`` runs every process; with OpenBLAS's
+default of a thread per core they took 0.3–2.5 ms each on a loaded two-core machine.
 
 Timing convention
 -----------------
