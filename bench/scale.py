@@ -5,10 +5,11 @@ map's throughput against the goal.
   a free loopback port: spawn to its ``plant_ready`` event (imports included), three times. The
   baseline in the same run is the same process with one unit: what the imports and the server's
   own start cost before any unit.
-- **Map throughput.** :func:`runtime.studies.robustness.run_map` on sim_a over a 4 × 4 grid
-  (16 cases, two 1500-sample runs each), serially and on every local core: case-samples per
-  second against the goal of 1000 cases × 1500 samples in 5 s (300k/s). The per-case loop is the
-  shipped implementation: this is the baseline the batched blocks are to be measured against.
+- **Map throughput.** :func:`runtime.studies.robustness.run_map` on sim_a over an 8 × 8 grid of
+  gain and τ factors from 0.5 to 2 (64 cases, two 1500-sample runs each), serially and on every
+  local core: case-samples per second against the goal of 1000 cases × 1500 samples in 5 s
+  (300k/s). The per-case loop is the shipped implementation: this is the baseline the batched
+  blocks are to be measured against.
 """
 
 from __future__ import annotations
@@ -32,7 +33,9 @@ STARTS = 3
 READY_TIMEOUT_S = 120.0
 PLANT_GOAL_S = 5.0
 MAP_GOAL = 300_000.0  # case-samples per second: 1000 × 1500 in 5 s
-MAP_GRID = Grid(gain=(0.5, 0.8, 1.25, 2.0), tau=(0.5, 0.8, 1.25, 2.0))
+# 64 cases: enough chunks (of eight) for every core to be kept busy past the pool's start.
+_FACTORS = tuple(round(0.5 * 4.0 ** (i / 7), 4) for i in range(8))
+MAP_GRID = Grid(gain=_FACTORS, tau=_FACTORS)
 
 
 def _plant_config(tmp: Path, units: int) -> Path:
