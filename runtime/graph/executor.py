@@ -21,7 +21,7 @@ import copy
 import functools
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import CodeType
 from typing import Any
 
@@ -34,6 +34,20 @@ from runtime.graph.spec import CompiledGraph, parse_ref
 def _compiled(source: str, filename: str) -> CodeType:
     # A study builds the same graph for run after run: compile its scan once per process.
     return compile(source, filename, "exec")
+
+
+PART_STATEMENTS = 256
+"""Statements (a block's step and its stores, a plant read, a reset) per generated function."""
+
+
+@dataclass(slots=True)
+class _Statement:
+    """Lines of the generated scan that belong together, and the blocks whose input dictionaries
+    (``ins``) and ``step`` (``steps``) they use."""
+
+    lines: list[str] = field(default_factory=list)
+    ins: set[int] = field(default_factory=set)
+    steps: set[int] = field(default_factory=set)
 
 
 @dataclass(frozen=True, slots=True)
@@ -160,46 +174,67 @@ class Executor:
         Blocks run in order; after each, its same-scan outputs are stored into the consumers'
         input dictionaries. ``next_scan`` outputs are stored after the last block, so every
         consumer reads them at the next scan. Then unconnected pulse inputs are reset.
+
+        The statements, in that order, are cut into functions of :data:`PART_STATEMENTS` each
+        (``part0``, ``part1``, …, called in turn by ``scan``), each binding only the blocks it
+        touches: the compiler's cost grows faster than linearly with the names one function
+        binds (7 s for 2000 loops in one function), and a call per part costs nothing per scan.
         """
         spec = self.graph.spec
         idx = {b: i for i, b in enumerate(self.order)}
-        lines = ["def make_scan(ex):"]
-        lines.append("    states = ex.states")
-        lines.append("    outputs = ex.outputs")
-        for i, name in enumerate(self.order):
-            lines.append(f"    step{i} = ex._blocks[{i}].step")
-            lines.append(f"    in{i} = ex.inputs[{name!r}]")
-        lines.append("    def scan(reads):")
+        statements: list[_Statement] = []
 
-        def target(ref: str | None) -> str:
+        def target(ref: str | None, ins: set[int]) -> str:
             if ref is None:
                 return "_"
             b, p = parse_ref(ref)
+            ins.add(idx[b])
             return f"in{idx[b]}[{p!r}]"
 
         for channel, io in spec.io_inputs.items():
-            lines.append(
-                f"        {target(io.value)}, {target(io.status)} = reads.get({channel!r}, _missing)"
+            st = _Statement()
+            st.lines.append(
+                f"{target(io.value, st.ins)}, {target(io.status, st.ins)} = reads.get({channel!r}, _missing)"
             )
-        delayed: list[str] = []
+            statements.append(st)
+        # Each block's consumers, per output port, in connection order (one pass, not one per block).
+        consumers: dict[str, dict[str, list[tuple[int, str]]]] = {}
+        for c in spec.connections:
+            consumers.setdefault(c.src, {}).setdefault(c.src_port, []).append((idx[c.dst], c.dst_port))
+        delayed: list[_Statement] = []
         for i, name in enumerate(self.order):
-            lines.append(f"        o, states[{i}] = step{i}(states[{i}], in{i})")
-            lines.append(f"        outputs[{i}] = o")
-            targets: dict[str, list[str]] = {}
-            for c in spec.connections:
-                if c.src == name:
-                    targets.setdefault(c.src_port, []).append(f"in{idx[c.dst]}[{c.dst_port!r}]")
-            for port, dsts in targets.items():
-                store = f"{' = '.join(dsts)} = "
+            st = _Statement([f"o, states[{i}] = step{i}(states[{i}], in{i})", f"outputs[{i}] = o"], {i}, {i})
+            for port, dsts in consumers.get(name, {}).items():
+                store = " = ".join(f"in{j}[{p!r}]" for j, p in dsts) + " = "
                 if self.graph.outputs[name][port].next_scan:
-                    delayed.append(f"        {store}outputs[{i}][{port!r}]")
+                    delayed.append(_Statement([f"{store}outputs[{i}][{port!r}]"], {j for j, _ in dsts}))
                 else:
-                    lines.append(f"        {store}o[{port!r}]")
-        lines.extend(delayed)
+                    st.lines.append(f"{store}o[{port!r}]")
+                    st.ins.update(j for j, _ in dsts)
+            statements.append(st)
+        statements.extend(delayed)
         for blk in self.order:
             for pname, in_port in self.graph.inputs[blk].items():
                 if in_port.pulse and (blk, pname) not in self.graph.driven:
-                    lines.append(f"        in{idx[blk]}[{pname!r}] = {in_port.default!r}")
+                    statements.append(
+                        _Statement([f"in{idx[blk]}[{pname!r}] = {in_port.default!r}"], {idx[blk]})
+                    )
+        lines: list[str] = []
+        parts = range(0, len(statements), PART_STATEMENTS)
+        for k, first in enumerate(parts):
+            chunk = statements[first : first + PART_STATEMENTS]
+            lines += [f"def make_part{k}(ex):", "    states = ex.states", "    outputs = ex.outputs"]
+            for i in sorted(set().union(*(st.steps for st in chunk))):
+                lines.append(f"    step{i} = ex._blocks[{i}].step")
+            for i in sorted(set().union(*(st.ins for st in chunk))):
+                lines.append(f"    in{i} = ex.inputs[{self.order[i]!r}]")
+            lines.append("    def part(reads):")
+            lines += [f"        {line}" for st in chunk for line in st.lines]
+            lines.append("    return part")
+        lines += ["def make_scan(ex):", "    outputs = ex.outputs"]
+        lines += [f"    part{k} = make_part{k}(ex)" for k in range(len(parts))]
+        lines.append("    def scan(reads):")
+        lines += [f"        part{k}(reads)" for k in range(len(parts))]
         writes = ", ".join(f"{ch!r}: outputs[{i}][{p!r}]" for ch, i, p in self._io_out)
         lines.append(f"        return {{{writes}}}")
         lines.append("    return scan")

@@ -14,6 +14,7 @@ must be broken by a ``next_scan`` output. The execution order is computed here, 
 
 from __future__ import annotations
 
+import heapq
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -227,16 +228,17 @@ def _order(
             indeg[c.dst] += 1
     # Keep the configuration's block order among independent blocks: deterministic and readable.
     pos = {b: i for i, b in enumerate(spec.blocks)}
-    ready = sorted((b for b, d in indeg.items() if d == 0), key=pos.__getitem__)
+    # The ready block first in that order runs next: a heap of (position, block).
+    ready = [(pos[b], b) for b, d in indeg.items() if d == 0]
+    heapq.heapify(ready)
     order: list[str] = []
     while ready:
-        b = ready.pop(0)
+        _, b = heapq.heappop(ready)
         order.append(b)
-        for d in sorted(succ[b], key=pos.__getitem__):
+        for d in succ[b]:
             indeg[d] -= 1
             if indeg[d] == 0:
-                ready.append(d)
-                ready.sort(key=pos.__getitem__)
+                heapq.heappush(ready, (pos[d], d))
     if len(order) == len(spec.blocks):
         return tuple(order)
     stuck = {b for b in spec.blocks if b not in order}
