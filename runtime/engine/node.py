@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import gc
 import os
 import socket
 import sqlite3
@@ -34,6 +33,7 @@ import structlog
 from configs.live import ControllerConfig
 from edge.errors import ConfigError
 from edge.logs import digest
+from edge.memory import long_lived
 from edge.security.pki import Pki
 from runtime.engine.diagnostics import diagnostics
 from runtime.engine.link import GatewayLink, LinkState, Retention
@@ -216,42 +216,45 @@ async def serve(
         mv0: dict[str, float] = {}
         if await io.wait_connected(1.0):
             mv0 = await io.read_mv()
-        path = retain_path(data)
-        found = _open_retained(path, cfg.controller) if cfg.retain else Opened(first_start=True)
-        graph = build_graph(cfg, base_dir, mv0, found.values)
-        stats, link_state = ScanStats(), LinkState()
-        store = RetainStore(path, cfg.controller)
-        table = TagTable(
-            graph.executor,
-            list(zip(cfg.loops, graph.refs, strict=True)),
-            diagnostics(stats, io, link_state, cfg, store.health if cfg.retain else None),
-        )
-        retention: Retention | None = None
-        if cfg.retain:
-            _restore(table, graph, found, path, cfg.controller)
-            await stack.enter_async_context(store)
-            retention = Retention(store, RetainMap(graph.refs).rows)
-        else:
-            log.warning("retain_off", reason="retain: false in the configuration", path=str(path))
-        hello = Hello(
-            cfg.controller, table.infos, tuple(m.info for m in table.methods), cfg.scan_period_s, os.getpid()
-        )
-        link = await stack.enter_async_context(
-            GatewayLink(table, graph.executor, hello, link_state, retention)
-        )
-        publish = link.publish if retention is None else _retaining(link.publish, store, graph)
-        engine = ScanEngine(cfg, graph.executor, graph.views(), io, stats=stats, publish=publish)
-        if cfg.gateway.enable:
-            await stack.enter_async_context(gateway(cfg, link, data))
-        # After the gateway is spawned, and reset on fork: only the scan runs at real-time priority.
-        sched = apply_scan_priority(cfg.scan_priority)
-        (log.warning if sched.error else log.info)(
-            "scan_priority", policy=sched.policy, priority=sched.priority, error=sched.error or None
-        )
-        # What exists now lives as long as the engine: keep it out of the collector's full passes
-        # (measured 56–109 ms for ~134k objects, a sure overrun) — collections stay short.
-        gc.collect()
-        gc.freeze()
+        # What is built from here lives as long as the engine: built with the collector paused,
+        # then frozen out of its full passes (edge/memory.py) — collections stay short.
+        with long_lived():
+            path = retain_path(data)
+            found = _open_retained(path, cfg.controller) if cfg.retain else Opened(first_start=True)
+            graph = build_graph(cfg, base_dir, mv0, found.values)
+            stats, link_state = ScanStats(), LinkState()
+            store = RetainStore(path, cfg.controller)
+            table = TagTable(
+                graph.executor,
+                list(zip(cfg.loops, graph.refs, strict=True)),
+                diagnostics(stats, io, link_state, cfg, store.health if cfg.retain else None),
+            )
+            retention: Retention | None = None
+            if cfg.retain:
+                _restore(table, graph, found, path, cfg.controller)
+                await stack.enter_async_context(store)
+                retention = Retention(store, RetainMap(graph.refs).rows)
+            else:
+                log.warning("retain_off", reason="retain: false in the configuration", path=str(path))
+            hello = Hello(
+                cfg.controller,
+                table.infos,
+                tuple(m.info for m in table.methods),
+                cfg.scan_period_s,
+                os.getpid(),
+            )
+            link = await stack.enter_async_context(
+                GatewayLink(table, graph.executor, hello, link_state, retention)
+            )
+            publish = link.publish if retention is None else _retaining(link.publish, store, graph)
+            engine = ScanEngine(cfg, graph.executor, graph.views(), io, stats=stats, publish=publish)
+            if cfg.gateway.enable:
+                await stack.enter_async_context(gateway(cfg, link, data))
+            # After the gateway is spawned, and reset on fork: only the scan runs at real-time priority.
+            sched = apply_scan_priority(cfg.scan_priority)
+            (log.warning if sched.error else log.info)(
+                "scan_priority", policy=sched.policy, priority=sched.priority, error=sched.error or None
+            )
         log.info(
             "engine_ready",
             startup_s=round(time.monotonic() - t0, 3),

@@ -32,6 +32,7 @@ from asyncua.crypto.permission_rules import User, UserRole
 
 from blocks import status
 from edge.audit import AUDIT_FILE, AuditTrail
+from edge.memory import long_lived
 from edge.opcua.endpoints import application_uri
 from edge.opcua.rights import Rights
 from edge.opcua.values import ValueType
@@ -202,11 +203,13 @@ class Gateway:
             hello = await self._codec.read(reader)
             if not isinstance(hello, Hello):
                 raise ValueError(f"expected hello, got {type(hello).__name__}")
-            address_space.check_hello(hello, reserved={t.path for t in HISTORY_TAGS})
-            await address_space.build(
-                self._server, self._ns, hello, self._method_handler, self._known,
-                historised=self._historises, own=HISTORY_TAGS,
-            )  # fmt: skip
+            # The address space lives as long as the gateway (edge/memory.py).
+            with long_lived():
+                address_space.check_hello(hello, reserved={t.path for t in HISTORY_TAGS})
+                await address_space.build(
+                    self._server, self._ns, hello, self._method_handler, self._known,
+                    historised=self._historises, own=HISTORY_TAGS,
+                )  # fmt: skip
             await self._show_history()
             link = self._link = EngineLink(writer, self._codec)
             log.info(
