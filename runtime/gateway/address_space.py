@@ -23,7 +23,7 @@ from typing import Any
 
 from asyncua import Server, ua
 
-from edge.opcua.nodes import Variable, add_nodes, node_id, ns0, object_item, variable_items
+from edge.opcua.nodes import NodeInserter, Object, Variable, node_id, ns0
 from runtime.gateway.served import KINDS, TagNode
 from runtime.link.messages import Hello, MethodInfo, TagInfo
 
@@ -89,12 +89,12 @@ class AddressSpace:
 
 
 class _Objects:
-    """The object nodes a set of paths needs, each built once, as AddNodes items."""
+    """The object nodes a set of paths needs, each described once."""
 
     def __init__(self, controller: str, ns: int, root: ua.NodeId) -> None:
         self.controller, self.ns = controller, ns
         self.nodes = {"": root}
-        self.items: list[ua.AddNodesItem] = []
+        self.items: list[Object] = []
 
     def nodeid(self, path: str) -> ua.NodeId:
         return nodeid_of(self.controller, path, self.ns)
@@ -106,7 +106,7 @@ class _Objects:
             if opath not in self.nodes:
                 self.nodes[opath] = self.nodeid(opath)
                 parent = self.nodes["/".join(segments[: k - 1])]
-                self.items.append(object_item(self.nodes[opath], segments[k - 1], parent, self.ns))
+                self.items.append(Object(self.nodes[opath], segments[k - 1], parent))
         return self.nodes["/".join(segments[:-1])]
 
 
@@ -135,10 +135,9 @@ async def build(
     c = hello.controller
     root = nodeid_of(c, "", ns)
     objects = _Objects(c, ns, root)
-    items = [object_item(root, c, ns0(ua.ObjectIds.ObjectsFolder), ns, reference=ua.ObjectIds.Organizes)]
     now = datetime.now(UTC)
     space = AddressSpace(root)
-    variables: list[ua.AddNodesItem] = []
+    variables: list[tuple[Variable, TagNode | None]] = []
     for tag, engine_tag in [*((t, True) for t in hello.tags), *((t, False) for t in own)]:
         parent = objects.parent_of(tag.path)
         node = TagNode(tag, objects.nodeid(tag.path), KINDS[tag.kind], now)
@@ -153,7 +152,7 @@ async def build(
             unit=tag.unit or None,
             historizing=engine_tag and historised(tag),
         )
-        variables.extend(variable_items(var, ns))
+        variables.append((var, node if engine_tag else None))
         if engine_tag:
             space.by_id[tag.id] = node
             space.by_nodeid[node.nodeid] = node
@@ -162,7 +161,15 @@ async def build(
     method_parents = [(m, objects.parent_of(m.path)) for m in hello.methods]
     space.methods = {objects.nodeid(m.path): m for m in hello.methods}
     known(space)
-    await add_nodes(server, [*items, *objects.items, *variables])
+    # Straight into the address space, as one AddNodes call and a server write of each engine
+    # tag's waiting value would leave it (edge.opcua.nodes.NodeInserter), in one go: no client
+    # sees a half-built space. The gateway's own tags keep their type's default until shown.
+    inserter = NodeInserter(server)
+    inserter.object(Object(root, c, ns0(ua.ObjectIds.ObjectsFolder), reference=ua.ObjectIds.Organizes), ns)
+    for obj in objects.items:
+        inserter.object(obj, ns)
+    for var, served in variables:
+        inserter.variable(var, ns, served.data_value(now) if served is not None else None)
     for m, parent in method_parents:
         name = m.path.rsplit("/", 1)[1]
         method = await server.get_node(parent).add_method(
@@ -172,6 +179,4 @@ async def build(
             await method.write_attribute(
                 ua.AttributeIds.Description, ua.DataValue(ua.Variant(ua.LocalizedText(m.doc)))
             )
-    for node in space.by_id.values():
-        await server.write_attribute_value(node.nodeid, node.data_value(now))
     return space
