@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable
 from importlib.metadata import PackageNotFoundError, version
 
-from bench import closed_loop, durable, faults, fuzz, history, link, live, qp, scale, secure
+from bench import closed_loop, durable, faults, fuzz, history, link, live, qp, scale, scale_live, secure
 from bench.timing import Section
 
 BENCHMARKS: dict[str, Callable[[], Section]] = {
@@ -29,6 +29,7 @@ BENCHMARKS: dict[str, Callable[[], Section]] = {
     "faults": faults.run,
     "durable": durable.run,
     "scale": scale.run,
+    "scale_live": scale_live.run,
 }
 
 

@@ -66,19 +66,21 @@ def tag(i: int) -> str:
     return f"FIC{i:03d}"
 
 
-def write_configs(tmp: Path) -> tuple[Path, Path, Path]:
-    """A 50-unit plant (sim_a's unit without its disturbance) and the 50 matching loops, wired to
-    its scalar nodes and (a second controller config) to its process-image arrays. The controller
-    configs' gateway is NoSecurity with an engineer's rights for anonymous sessions (the load clients
-    log in with nothing): this bench measures the architecture; ``bench.secure`` the security."""
+def write_configs(tmp: Path, loops: int = LOOPS, time_scale: float = TIME_SCALE) -> tuple[Path, Path, Path]:
+    """A ``loops``-unit plant (sim_a's unit without its disturbance) and the matching loops, wired to
+    its scalar nodes and (a second controller config) to its process-image arrays, at
+    ``SCAN_PERIOD_S`` of process time run ``time_scale`` times faster than the wall clock. The
+    controller configs' gateway is NoSecurity with an engineer's rights for anonymous sessions (the
+    load clients log in with nothing): this bench measures the architecture; ``bench.secure`` the
+    security."""
     plant = yaml.safe_load((LIVE / "plant_sim_a.yaml").read_text())
     unit = plant["units"][0]
     unit["plant"]["disturbances"] = []
-    plant.update(sample_time_s=SCAN_PERIOD_S, time_scale=TIME_SCALE, mode="realtime")
-    plant["units"] = [{**unit, "tag": tag(i)} for i in range(1, LOOPS + 1)]
+    plant.update(sample_time_s=SCAN_PERIOD_S, time_scale=time_scale, mode="realtime")
+    plant["units"] = [{**unit, "tag": tag(i)} for i in range(1, loops + 1)]
     ctrl = yaml.safe_load((LIVE / "controller_sim_a.yaml").read_text())
     loop = ctrl["loops"][0]
-    ctrl.update(scan_period_s=SCAN_PERIOD_S, time_scale=TIME_SCALE)
+    ctrl.update(scan_period_s=SCAN_PERIOD_S, time_scale=time_scale)
     ctrl["gateway"]["security"] = {"insecure": True, "anonymous": "engineer"}
     ctrl["loops"] = [
         {
@@ -86,7 +88,7 @@ def write_configs(tmp: Path) -> tuple[Path, Path, Path]:
             "tag": tag(i),
             "io": {**loop["io"], "pv_node": f"s={tag(i)}.PV", "mv_node": f"s={tag(i)}.MV"},
         }
-        for i in range(1, LOOPS + 1)
+        for i in range(1, loops + 1)
     ]
     array = {
         **ctrl,
@@ -95,8 +97,8 @@ def write_configs(tmp: Path) -> tuple[Path, Path, Path]:
         ],
         "plant": {**ctrl["plant"], "pv_array_node": f"s={PV_ARRAY}", "mv_array_node": f"s={MV_ARRAY}"},
     }
-    plant_path, ctrl_path = tmp / "plant_50.yaml", tmp / "controller_50.yaml"
-    array_path = tmp / "controller_50_array.yaml"
+    plant_path, ctrl_path = tmp / f"plant_{loops}.yaml", tmp / f"controller_{loops}.yaml"
+    array_path = tmp / f"controller_{loops}_array.yaml"
     for path, data in ((plant_path, plant), (ctrl_path, ctrl), (array_path, array)):
         path.write_text(yaml.safe_dump(data, sort_keys=False))
     return plant_path, ctrl_path, array_path
@@ -158,12 +160,12 @@ def _reap(pid: int) -> None:
         time.sleep(1.0)
 
 
-def start_plant(plant_cfg: Path) -> tuple[Child, str]:
-    """The 50-unit plant simulator on a free loopback port, its log drained."""
+def start_plant(plant_cfg: Path, timeout_s: float = READY_TIMEOUT_S) -> tuple[Child, str]:
+    """The plant simulator on a free loopback port (ready within ``timeout_s``), its log drained."""
     plant_url = f"opc.tcp://127.0.0.1:{free_port()}/plant/"
     plant = spawn("plant", [EXE, "-m", "runtime.cli", "plant", str(plant_cfg), "--endpoint", plant_url])
     try:
-        plant.wait_for("plant_ready", READY_TIMEOUT_S)
+        plant.wait_for("plant_ready", timeout_s)
     except BaseException:
         plant.stop(STOP_TIMEOUT_S)
         raise
@@ -207,16 +209,21 @@ class Controller:
 
 @contextlib.contextmanager
 def controller(
-    kind: str, cfg: Path, plant_url: str, data_dir: Path, priority: int | None = None
+    kind: str,
+    cfg: Path,
+    plant_url: str,
+    data_dir: Path,
+    priority: int | None = None,
+    timeout_s: float = READY_TIMEOUT_S,
 ) -> Iterator[Controller]:
     """``kind`` (architecture or in-loop baseline) on a free loopback port until its gateway is
-    ready (bounded); stopped by PID, with any gateway it left, on the way out."""
+    ready (within ``timeout_s``); stopped by PID, with any gateway it left, on the way out."""
     gateway_url = f"opc.tcp://127.0.0.1:{free_port()}/softdcs/"
     with stopping([]) as children:
         t_spawn = time.time()
         child = spawn(kind, controller_argv(kind, cfg, plant_url, gateway_url, data_dir, priority))
         children.append(child)
-        got = wait_all(child, ("first_scan", "gateway_ready"), READY_TIMEOUT_S)
+        got = wait_all(child, ("first_scan", "gateway_ready"), timeout_s)
         yield Controller(
             kind, child, gateway_url, t_spawn, ts(got["first_scan"]), ts(got["gateway_ready"]),
             int(got["gateway_ready"].get("tags", 0)),

@@ -41,6 +41,8 @@ BATCH = 500
 MAX_OBJECTS = 10_000  # browse bound: objects visited
 QUEUE_MAX = 200_000  # subscriber's client-side event queue (DROP_OLDEST beyond)
 CONNECT_TIMEOUT_S = 10.0
+SETUP_S = CONNECT_TIMEOUT_S * 3
+"""The default bound on set-up (connect, browse, subscribe); ``--setup-s`` for a large node."""
 
 
 class _Counter(Observer):
@@ -167,7 +169,9 @@ def _emit(event: str, **fields: Any) -> None:
     sys.stdout.flush()
 
 
-async def main_async(url: str, login: Login, controller: str, seconds: float, max_reads: int) -> int:
+async def main_async(
+    url: str, login: Login, controller: str, seconds: float, max_reads: int, setup_s: float = SETUP_S
+) -> int:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -181,7 +185,7 @@ async def main_async(url: str, login: Login, controller: str, seconds: float, ma
     watched: set[asyncio.Future[Any]] = {ready, sub_task, read_task, stopper}
     await asyncio.wait(
         watched,
-        timeout=CONNECT_TIMEOUT_S * 3,
+        timeout=setup_s,
         return_when=asyncio.FIRST_COMPLETED,
     )
     stopper.cancel()
@@ -219,11 +223,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--controller", default="CTRL1")
     p.add_argument("--seconds", type=float, required=True, help="upper bound on the load's duration")
     p.add_argument("--max-reads", type=int, required=True, help="upper bound on Read requests")
+    p.add_argument("--setup-s", type=float, default=SETUP_S, help="upper bound on connect, browse, subscribe")
     session.add_arguments(p)
     a = p.parse_args(argv)
     if not a.url.startswith("opc.tcp://127.0.0.1:"):
         p.error("loopback endpoints only (opc.tcp://127.0.0.1:PORT/...)")
-    return asyncio.run(main_async(a.url, session.from_args(a), a.controller, a.seconds, a.max_reads))
+    return asyncio.run(
+        main_async(a.url, session.from_args(a), a.controller, a.seconds, a.max_reads, a.setup_s)
+    )
 
 
 if __name__ == "__main__":

@@ -90,6 +90,18 @@ class CountGoal(Goal):
         return f"{verdict}  {self.name}: {self.value:.0f} {self.unit} (goal ≤ {self.limit:g} {self.unit})"
 
 
+class AtLeastGoal(Goal):
+    """A goal on a figure where more is better: met when the value is at least the limit."""
+
+    @property
+    def passed(self) -> bool:
+        return self.value >= self.limit
+
+    def line(self) -> str:
+        verdict = "PASS" if self.passed else "MISS"
+        return f"{verdict}  {self.name}: {self.value:,.0f} {self.unit} (goal ≥ {self.limit:,.0f} {self.unit})"
+
+
 @dataclass(frozen=True)
 class RelativeGoal(Goal):
     """A measured value against the same figure of a baseline measured in the same run.
