@@ -1,9 +1,11 @@
 """edge.opcua.nodes.NodeInserter builds exactly the nodes asyncua's AddNodes builds from the same
-descriptions: every attribute (in order, with its value), every reference both ways.
+descriptions (objects, variables with their properties, methods): every attribute (in order, with
+its value), every reference both ways, a method's callback.
 
 Two servers, the same objects and variables: one through ``add_nodes(object_item / variable_items)``
-followed by a server write of each variable's value (what the gateway did before), one through the
-inserter; then every node that either added is compared, with its parents' references.
+followed by a server write of each variable's value and ``add_method`` with a Description written
+after (what the gateway did before), one through the inserter; then every node that either added
+is compared, with its parents' references.
 """
 
 from __future__ import annotations
@@ -59,6 +61,16 @@ def _variables(ns: int) -> list[Variable]:
     ]  # fmt: skip
 
 
+def _methods(ns: int) -> list[tuple[ua.NodeId, str, ua.NodeId, str]]:
+    l1 = node_id("C.L1", ns)
+    return [(node_id("C.L1.ResetWeights", ns), "ResetWeights", l1, "a = b = 1, n = 0"),
+            (node_id("C.L1.Rearm", ns), "Rearm", l1, "")]  # fmt: skip
+
+
+async def _call(parent: ua.NodeId) -> None:
+    return None
+
+
 def _served(var: Variable, i: int, now: datetime) -> ua.DataValue:
     """A value as the gateway serves it: Good for some, Bad (nulled by the server) for others."""
     t = var.type
@@ -108,14 +120,24 @@ async def test_inserter_builds_what_add_nodes_builds() -> None:
     await add_nodes(sa, items)
     for v in variables:
         await sa.write_attribute_value(v.nodeid, served[v.nodeid])
+    methods = _methods(ns)
+    for nodeid, name, parent, doc in methods:
+        method = await sa.get_node(parent).add_method(nodeid, ua.QualifiedName(name, ns), _call, [], [])
+        if doc:
+            await method.write_attribute(
+                ua.AttributeIds.Description, ua.DataValue(ua.Variant(ua.LocalizedText(doc)))
+            )
     inserter = NodeInserter(sb)
     for o in objects:
         inserter.object(o, ns)
     for v in variables:
         inserter.variable(v, ns, served[v.nodeid])
+    for nodeid, name, parent, doc in methods:
+        inserter.method(nodeid, name, parent, ns, _call, doc)
 
     a, b = sa.iserver.aspace, sb.iserver.aspace
-    added = [item.RequestedNewNodeId for item in items]
+    added = [item.RequestedNewNodeId for item in items] + [m[0] for m in methods]
+    assert all(b[m[0]].call is _call and a[m[0]].call is _call for m in methods)
     assert [n for n in added if n not in b] == []
     assert len(a.keys()) == len(b.keys())
     for nodeid in added:

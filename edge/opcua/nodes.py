@@ -210,6 +210,8 @@ class Object:
 
 
 _HAS_TYPE_DEFINITION = ns0(ua.ObjectIds.HasTypeDefinition)
+_NO_TYPEDEF = ua.ExpandedNodeId()
+"""A method's: no HasTypeDefinition reference, and the null ExpandedNodeId in its parent's reference to it."""
 _TARGET_ATTRS = (ua.AttributeIds.NodeClass, ua.AttributeIds.BrowseName, ua.AttributeIds.DisplayName)
 
 
@@ -315,12 +317,15 @@ class NodeInserter:
             )
         return found
 
-    def _node(self, nodeid: ua.NodeId, parent: ua.NodeId, shape: _Shape, value: ua.DataValue | None) -> None:
+    def _node(
+        self, nodeid: ua.NodeId, parent: ua.NodeId, shape: _Shape, value: ua.DataValue | None
+    ) -> NodeData:
         aspace = self.aspace
         if nodeid in aspace:
             ua.StatusCode(ua.UInt32(ua.StatusCodes.BadNodeIdExists)).check()
         up = self._target(parent, ua.StatusCodes.BadParentNodeIdInvalid)
-        kind = self._target(shape.typedef, ua.StatusCodes.BadTypeDefinitionInvalid)
+        typed = shape.typedef is not _NO_TYPEDEF
+        kind = self._target(shape.typedef, ua.StatusCodes.BadTypeDefinitionInvalid) if typed else None
         data = NodeData(nodeid)
         a = data.attributes
         a[ua.AttributeIds.NodeId] = AttributeValue(ua.DataValue(ua.Variant(nodeid, ua.VariantType.NodeId)))
@@ -339,17 +344,19 @@ class NodeInserter:
                 shape.reference, False, parent, up.bname, up.dname, up.nodeclass, up.typedef
             )
         )
-        data.references.append(
-            ua.ReferenceDescription(
-                _HAS_TYPE_DEFINITION,
-                True,
-                shape.typedef,
-                kind.bname,
-                kind.dname,
-                kind.nodeclass,
-                kind.typedef,
+        if kind is not None:
+            data.references.append(
+                ua.ReferenceDescription(
+                    _HAS_TYPE_DEFINITION,
+                    True,
+                    shape.typedef,
+                    kind.bname,
+                    kind.dname,
+                    kind.nodeclass,
+                    kind.typedef,
+                )
             )
-        )
+        return data
 
     def _shaped(self, key: Any, make: Callable[[], _Shape]) -> _Shape:
         shape = self._shapes.get(key)
@@ -384,6 +391,34 @@ class NodeInserter:
             ns0(ua.ObjectIds.Organizes if obj.folder else obj.reference),
             ns0(ua.ObjectIds.FolderType if obj.folder else ua.ObjectIds.BaseObjectType),
         )  # fmt: skip
+
+    def method(
+        self,
+        nodeid: ua.NodeId,
+        name: str,
+        parent: ua.NodeId,
+        ns: int,
+        call: Callable[..., Any],
+        doc: str = "",
+    ) -> None:
+        """A method without arguments, as ``parent.add_method(nodeid, name, call, [], [])`` makes
+        it, with ``doc`` (if any) written as its Description after."""
+        text = ua.LocalizedText(name)
+        bname = ua.QualifiedName(name, ns)
+        shape = self._shaped(("method", name, ns, doc), lambda: _Shape(
+            {
+                **self._head(bname, ua.NodeClass.Method),
+                ua.AttributeIds.Description: self._dv(ua.LocalizedText(doc) if doc else text,
+                                                      ua.VariantType.LocalizedText),
+                ua.AttributeIds.DisplayName: self._dv(text, ua.VariantType.LocalizedText),
+                ua.AttributeIds.Executable: self._dv(True, ua.VariantType.Boolean),
+                ua.AttributeIds.UserExecutable: self._dv(True, ua.VariantType.Boolean),
+                ua.AttributeIds.UserWriteMask: self._dv(0, ua.VariantType.UInt32),
+                ua.AttributeIds.WriteMask: self._dv(0, ua.VariantType.UInt32),
+            },
+            bname, text, ua.NodeClass.Method, ns0(ua.ObjectIds.HasComponent), _NO_TYPEDEF,
+        ))  # fmt: skip
+        self._node(nodeid, parent, shape, None).call = call
 
     def variable(self, var: Variable, ns: int, value: ua.DataValue | None = None) -> None:
         """The variable and properties :func:`variable_items` describes; ``value``, if given, is

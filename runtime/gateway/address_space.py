@@ -171,12 +171,5 @@ async def build(
     for var, served in variables:
         inserter.variable(var, ns, served.data_value(now) if served is not None else None)
     for m, parent in method_parents:
-        name = m.path.rsplit("/", 1)[1]
-        method = await server.get_node(parent).add_method(
-            objects.nodeid(m.path), ua.QualifiedName(name, ns), handler(m.path), [], []
-        )
-        if m.doc:
-            await method.write_attribute(
-                ua.AttributeIds.Description, ua.DataValue(ua.Variant(ua.LocalizedText(m.doc)))
-            )
+        inserter.method(objects.nodeid(m.path), m.path.rsplit("/", 1)[1], parent, ns, handler(m.path), m.doc)
     return space
