@@ -98,7 +98,8 @@ class GatewayLink:
         self._codec = engine_codec()
         self._task: asyncio.Task[None] | None = None
         self._writer: asyncio.StreamWriter | None = None
-        self._sent: dict[int, tuple[Any, int]] = {}
+        self._sent: list[tuple[int, Any, int]] = []
+        """The rows of the last scan sent, in table order."""
         self._need_full = True
         self._greeted = False
 
@@ -139,12 +140,13 @@ class GatewayLink:
             return
         rows = self.table.snapshot()
         full = self._need_full
-        if full:
+        sent = self._sent
+        if full or len(sent) != len(rows):
             values = rows
         else:
-            sent = self._sent
-            values = [r for r in rows if sent.get(r[0]) != (r[1], r[2]) and not _both_nan(sent.get(r[0]), r)]
-        self._sent = {r[0]: (r[1], r[2]) for r in rows}
+            # The table's rows come in the same order every scan: row i against what row i was.
+            values = [r for r, last in zip(rows, sent, strict=True) if r != last and not _both_nan(last, r)]
+        self._sent = rows
         self._need_full = False
         w.write(self._codec.frame(Scan(scan, t_unix, full, values)))
 
@@ -226,12 +228,11 @@ class GatewayLink:
             writer.close()
 
 
-def _both_nan(prev: tuple[Any, int] | None, row: tuple[int, Any, int]) -> bool:
+def _both_nan(prev: tuple[int, Any, int], row: tuple[int, Any, int]) -> bool:
     return (
-        prev is not None
-        and prev[1] == row[2]
-        and isinstance(prev[0], float)
+        prev[2] == row[2]
+        and isinstance(prev[1], float)
         and isinstance(row[1], float)
-        and math.isnan(prev[0])
+        and math.isnan(prev[1])
         and math.isnan(row[1])
     )

@@ -378,6 +378,8 @@ class TagTable:
             self.tags.append(Tag(info, _getter_reader(getter)))
         self.by_path = {t.info.path: t for t in self.tags}
         self.methods_by_path = {m.info.path: m for m in self.methods}
+        # What snapshot() walks every scan, decided once: a tag's id, its reader, whether it is real.
+        self._readers = [(t.info.id, t.read, t.info.kind == "real") for t in self.tags]
 
     @property
     def infos(self) -> tuple[TagInfo, ...]:
@@ -385,12 +387,14 @@ class TagTable:
 
     def snapshot(self) -> list[tuple[int, Any, int]]:
         """(id, value, status) of every tag after the last scan; a non-finite Good real is Uncertain."""
-        rows = []
-        for tag in self.tags:
-            value, code = tag.read()
-            if isinstance(value, float) and not math.isfinite(value) and code == status.GOOD:
-                code = status.UNCERTAIN_LAST_USABLE_VALUE if tag.info.kind == "real" else code
-            rows.append((tag.info.id, value, code))
+        good, uncertain, isfinite = status.GOOD, status.UNCERTAIN_LAST_USABLE_VALUE, math.isfinite
+        rows: list[tuple[int, Any, int]] = []
+        append = rows.append
+        for tag_id, read, real in self._readers:
+            value, code = read()
+            if real and code == good and isinstance(value, float) and not isfinite(value):
+                code = uncertain
+            append((tag_id, value, code))
         return rows
 
     def validate(self, tag_id: int, value: Any, role: Role = "engineer") -> tuple[int, list[Effect]]:
