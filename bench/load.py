@@ -43,6 +43,10 @@ QUEUE_MAX = 200_000  # subscriber's client-side event queue (DROP_OLDEST beyond)
 CONNECT_TIMEOUT_S = 10.0
 SETUP_S = CONNECT_TIMEOUT_S * 3
 """The default bound on set-up (connect, browse, subscribe); ``--setup-s`` for a large node."""
+WATCHDOG_S = 1.0
+"""How long a session waits for the server's answer to its is-alive probe before it takes the
+server for lost (asyncua's default); ``--watchdog-s`` for a large node, whose publish responses
+this one process takes longer than that to decode."""
 
 
 class _Counter(Observer):
@@ -79,9 +83,14 @@ async def browse_variables(client: Client, controller: str) -> list[Node]:
 
 
 async def subscriber(
-    url: str, login: Login, controller: str, stop: asyncio.Event, ready: asyncio.Future[int]
+    url: str,
+    login: Login,
+    controller: str,
+    stop: asyncio.Event,
+    ready: asyncio.Future[int],
+    watchdog_s: float = WATCHDOG_S,
 ) -> dict[str, Any]:
-    client = await login.client(url, CONNECT_TIMEOUT_S)
+    client = await login.client(url, CONNECT_TIMEOUT_S, watchdog_s)
     counter = _Counter()
     client.uaclient.observer = counter
     await asyncio.wait_for(client.connect(), CONNECT_TIMEOUT_S)
@@ -126,9 +135,15 @@ async def subscriber(
 
 
 async def reader(
-    url: str, login: Login, controller: str, stop: asyncio.Event, ready: asyncio.Future[int], max_reads: int
+    url: str,
+    login: Login,
+    controller: str,
+    stop: asyncio.Event,
+    ready: asyncio.Future[int],
+    max_reads: int,
+    watchdog_s: float = WATCHDOG_S,
 ) -> dict[str, Any]:
-    client = await login.client(url, CONNECT_TIMEOUT_S)
+    client = await login.client(url, CONNECT_TIMEOUT_S, watchdog_s)
     await asyncio.wait_for(client.connect(), CONNECT_TIMEOUT_S)
     try:
         nodes = [n.nodeid for n in await browse_variables(client, controller)]
@@ -170,7 +185,13 @@ def _emit(event: str, **fields: Any) -> None:
 
 
 async def main_async(
-    url: str, login: Login, controller: str, seconds: float, max_reads: int, setup_s: float = SETUP_S
+    url: str,
+    login: Login,
+    controller: str,
+    seconds: float,
+    max_reads: int,
+    setup_s: float = SETUP_S,
+    watchdog_s: float = WATCHDOG_S,
 ) -> int:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -178,8 +199,8 @@ async def main_async(
         loop.add_signal_handler(sig, stop.set)
     ready: asyncio.Future[int] = loop.create_future()
     t_start = time.monotonic()
-    sub_task = asyncio.create_task(subscriber(url, login, controller, stop, ready))
-    read_task = asyncio.create_task(reader(url, login, controller, stop, ready, max_reads))
+    sub_task = asyncio.create_task(subscriber(url, login, controller, stop, ready, watchdog_s))
+    read_task = asyncio.create_task(reader(url, login, controller, stop, ready, max_reads, watchdog_s))
     # Set-up (connect, browse, subscribe) is bounded too, and a failing session ends it early.
     stopper = asyncio.create_task(stop.wait())
     watched: set[asyncio.Future[Any]] = {ready, sub_task, read_task, stopper}
@@ -224,12 +245,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, required=True, help="upper bound on the load's duration")
     p.add_argument("--max-reads", type=int, required=True, help="upper bound on Read requests")
     p.add_argument("--setup-s", type=float, default=SETUP_S, help="upper bound on connect, browse, subscribe")
+    p.add_argument("--watchdog-s", type=float, default=WATCHDOG_S, help="the sessions' is-alive probe period")
     session.add_arguments(p)
     a = p.parse_args(argv)
     if not a.url.startswith("opc.tcp://127.0.0.1:"):
         p.error("loopback endpoints only (opc.tcp://127.0.0.1:PORT/...)")
     return asyncio.run(
-        main_async(a.url, session.from_args(a), a.controller, a.seconds, a.max_reads, a.setup_s)
+        main_async(a.url, session.from_args(a), a.controller, a.seconds, a.max_reads, a.setup_s, a.watchdog_s)
     )
 
 

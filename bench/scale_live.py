@@ -56,6 +56,9 @@ WINDOWS = {BASELINE: 1, LOOPS: 2}
 READY_TIMEOUT_S = 180.0  # plant_ready; first_scan and gateway_ready
 LOAD_SETUP_S = 180.0  # the load's connect, browse and subscribe of ~90k items
 LOAD_WARMUP_S = 10.0  # after the load is set up: discarded
+LOAD_WATCHDOG_S = 10.0
+"""The load's sessions' is-alive probe: asyncua's 1 s default takes the server for lost whenever the
+load process itself, decoding publish responses of thousands of values, answers late."""
 MAX_READS = 1_000_000  # the reader's bound on Read requests (time is the bound that binds)
 
 GOAL_LATENESS_P99_MS = 5.0
@@ -111,7 +114,7 @@ def _measure(c: Controller, plant_pid: int, windows: int) -> tuple[Any, ...]:
         load = spawn(
             "load",
             [EXE, "-m", "bench.load", "--url", c.url, "--seconds", str(load_s), "--max-reads", str(MAX_READS),
-             "--setup-s", str(LOAD_SETUP_S)],
+             "--setup-s", str(LOAD_SETUP_S), "--watchdog-s", str(LOAD_WATCHDOG_S)],
         )  # fmt: skip
         children.append(load)
         started = load.wait_for("load_started", LOAD_SETUP_S + 10.0)

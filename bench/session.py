@@ -39,9 +39,13 @@ class Login:
             return "NoSecurity, anonymous"
         return f"SignAndEncrypt {self.policy}, user {self.user}"
 
-    async def client(self, url: str, timeout_s: float) -> Client:
-        """A client for ``url``, not connected (a secure one asks the server for its endpoints)."""
-        client = Client(url, timeout=timeout_s)
+    async def client(self, url: str, timeout_s: float, watchdog_s: float = 1.0) -> Client:
+        """A client for ``url``, not connected (a secure one asks the server for its endpoints).
+
+        ``watchdog_s``: how often, and how patiently, the client asks the server whether it is
+        alive (asyncua's default 1 s: a server that does not answer within it is taken for lost).
+        """
+        client = Client(url, timeout=timeout_s, watchdog_intervall=watchdog_s)
         if self.user is not None:
             client.set_user(self.user)
             client.set_password(self.password or "")
