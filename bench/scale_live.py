@@ -26,7 +26,12 @@ process (``softdcs run``, the gateway its supervised child, NoSecurity with anon
   a process costs with no loop at all.
 
 Bounded: every wait has a timeout (plant and controller ready :data:`READY_TIMEOUT_S`, load set-up,
-the windows); the whole bench takes about 8–10 minutes, most of it the 100-scan windows at 1 s.
+the windows); the whole bench takes about 12–15 minutes, most of it the 100-scan windows at 1 s.
+
+**Real-time.** Then 2000 loops once more with the engine at SCHED_FIFO :data:`SCAN_PRIORITY`
+(``--scan-priority``, as docker-compose.yml deploys it; the gateway it spawns, the plant and the
+load stay time-shared), one window: on two cores shared by four busy processes the time-shared
+scan waits for its turn, and this run shows how much of the lateness and execution is that.
 """
 
 from __future__ import annotations
@@ -51,7 +56,8 @@ SCAN_PERIOD_S = 1.0
 TIME_SCALE = 1.0  # real time
 WINDOW_S = STATS_EVERY * SCAN_PERIOD_S / TIME_SCALE  # one scan_stats window: 100 s
 WINDOWS = {BASELINE: 1, LOOPS: 2}
-"""scan_stats windows measured under load per size (the goal run gets two)."""
+"""scan_stats windows measured under load per size (the goal run gets two; the real-time run one)."""
+SCAN_PRIORITY = 50  # SCHED_FIFO of the engine in the real-time run (as docker-compose.yml asks)
 
 READY_TIMEOUT_S = 180.0  # plant_ready; first_scan and gateway_ready
 LOAD_SETUP_S = 180.0  # the load's connect, browse and subscribe of ~90k items
@@ -86,6 +92,7 @@ class SizeRun:
     warnings: dict[str, int]
     overrun_exec_ms: list[float]
     seconds: float
+    policy: str = ""
 
 
 def _status_mb(pid: int, key: str) -> float:
@@ -138,19 +145,20 @@ def _measure(c: Controller, plant_pid: int, windows: int) -> tuple[Any, ...]:
     return aggregate(ws, c.windows()), cpu, rss, hwm, done, warnings, overrun_ms
 
 
-def run_size(loops: int, tmp: Path) -> SizeRun:
-    """One plant and one controller of ``loops`` loops, under the load."""
+def run_size(loops: int, tmp: Path, priority: int | None = None, windows: int | None = None) -> SizeRun:
+    """One plant and one controller of ``loops`` loops (the engine at SCHED_FIFO ``priority`` if
+    given), under the load for ``windows`` windows (by default :data:`WINDOWS`)."""
     t0 = time.monotonic()
     plant_cfg, _, array_cfg = write_configs(tmp, loops, TIME_SCALE)
+    data = tmp / f"data-{loops}{'' if priority is None else '-rt'}"
     with stopping([]) as children:
         t_plant = time.monotonic()
         plant, plant_url = start_plant(plant_cfg, READY_TIMEOUT_S)
         children.append(plant)
         plant_ready_s = time.monotonic() - t_plant
-        with controller(
-            "architecture", array_cfg, plant_url, tmp / f"data-{loops}", None, READY_TIMEOUT_S
-        ) as c:
-            load, cpu, rss, hwm, done, warnings, overrun_ms = _measure(c, plant.proc.pid, WINDOWS[loops])
+        with controller("architecture", array_cfg, plant_url, data, priority, READY_TIMEOUT_S) as c:
+            measured = _measure(c, plant.proc.pid, windows or WINDOWS[loops])
+            load, cpu, rss, hwm, done, warnings, overrun_ms = measured
             return SizeRun(
                 loops=loops,
                 tags=c.tags,
@@ -167,6 +175,7 @@ def run_size(loops: int, tmp: Path) -> SizeRun:
                 warnings=warnings,
                 overrun_exec_ms=overrun_ms,
                 seconds=time.monotonic() - t0,
+                policy=c.policy(),
             )
 
 
@@ -178,7 +187,7 @@ def _marginal(big: float, small: float, n_big: int, n_small: int) -> float:
     return (big - small) / ((n_big - n_small) / 1000.0)
 
 
-def report(base: SizeRun, big: SizeRun) -> Section:
+def report(base: SizeRun, big: SizeRun, rt: SizeRun) -> Section:
     sec = Section(
         f"live scale: {big.loops} AWO-DMC loops ({big.tags:,} tags) at a {SCAN_PERIOD_S:g} s scan, real time,"
         f" array plant I/O, under the live load; {base.loops} loops ({base.tags:,} tags) as the baseline"
@@ -235,7 +244,32 @@ def report(base: SizeRun, big: SizeRun) -> Section:
                 f"  {label:<44} {_per_k(a, base.loops):10.1f} {_per_k(b, big.loops):10.1f}"
                 f" {_marginal(b, a, big.loops, base.loops):10.1f} {unit}"
             )
-    for r in (base, big):
+    sec.add(
+        f"  real-time: {rt.loops} loops again, the engine {rt.policy} (plant, gateway and load"
+        f" time-shared), {rt.load.windows} window"
+    )
+    fr = rt.load
+
+    def both(f: Figures, r: SizeRun) -> list[str]:
+        return [
+            f"{f.lateness_p50:.2f} / {f.lateness_p99:.2f} / {f.lateness_max:.2f}",
+            f"{f.overruns}",
+            f"{f.exec_p50:.1f} / {f.exec_p99:.1f}",
+            f"{r.cpu['engine']:.1f} / {r.cpu['gateway']:.1f}",
+            f"{r.gateway_ready_s:.2f}",
+        ]
+
+    labels = (
+        ("scan lateness p50 / p99 / max", "ms"),
+        ("overruns", ""),
+        ("scan execution p50 / p99", "ms"),
+        ("CPU engine / gateway (% of one core)", "%"),
+        ("controller spawn → gateway ready", "s"),
+    )
+    sec.add(f"  {'':<44} {'time-shared':>24}   {'real-time':>24}")
+    for (label, unit), a, b in zip(labels, both(fb, big), both(fr, rt), strict=True):
+        sec.add(f"  {label:<44} {a:>24}   {b:>24} {unit}")
+    for r in (base, big, rt):
         if r.warnings:
             worst = f", overrun scans took up to {max(r.overrun_exec_ms):.1f} ms" if r.overrun_exec_ms else ""
             sec.add(f"  {r.loops} loops: in the windows {r.warnings}{worst}")
@@ -251,16 +285,22 @@ def report(base: SizeRun, big: SizeRun) -> Section:
         Goal(f"live scale: controller spawn to gateway ready, {big.loops} loops", big.gateway_ready_s,
              GOAL_READY_S, "s"),
         AtLeastGoal(f"live scale: tags served, {big.loops} loops", big.tags, GOAL_TAGS, "tags"),
+        Goal(f"live scale: scan lateness p99 under load, {rt.loops} loops, real-time", fr.lateness_p99,
+             GOAL_LATENESS_P99_MS, "ms"),
+        CountGoal(f"live scale: overruns under load, {rt.loops} loops, real-time", fr.overruns, GOAL_OVERRUNS,
+                  "overruns"),
     ]  # fmt: skip
     return sec
 
 
 def run() -> Section:
-    """The baseline size, then the goal size, each with its own plant and controller."""
+    """The baseline size, the goal size, the goal size with a real-time engine: each with its own
+    plant and controller."""
     with tempfile.TemporaryDirectory(prefix="softdcs-bench-scale-live-") as tmp:
         base = run_size(BASELINE, Path(tmp))
         big = run_size(LOOPS, Path(tmp))
-    return report(base, big)
+        rt = run_size(LOOPS, Path(tmp), priority=SCAN_PRIORITY, windows=1)
+    return report(base, big, rt)
 
 
 def main() -> int:
