@@ -267,8 +267,8 @@ def report(base: SizeRun, big: SizeRun, rt: SizeRun) -> Section:
         ("controller spawn → gateway ready", "s"),
     )
     sec.add(f"  {'':<44} {'time-shared':>24}   {'real-time':>24}")
-    for (label, unit), a, b in zip(labels, both(fb, big), both(fr, rt), strict=True):
-        sec.add(f"  {label:<44} {a:>24}   {b:>24} {unit}")
+    for (label, unit), shared, fifo in zip(labels, both(fb, big), both(fr, rt), strict=True):
+        sec.add(f"  {label:<44} {shared:>24}   {fifo:>24} {unit}")
     for r in (base, big, rt):
         if r.warnings:
             worst = f", overrun scans took up to {max(r.overrun_exec_ms):.1f} ms" if r.overrun_exec_ms else ""
