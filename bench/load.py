@@ -62,24 +62,46 @@ class _Counter(Observer):
 
 
 async def browse_variables(client: Client, controller: str) -> list[Node]:
-    """Every Variable under Objects/<controller>, found by browsing (HasComponent, forward)."""
+    """Every Variable under Objects/<controller>, found by browsing (HasComponent, forward), one
+    level of objects at a time in Browse requests of :data:`BATCH` nodes (a node of 2000 loops has
+    over 4000 objects: one request each would be the load's set-up)."""
     ns = await client.get_namespace_index(CONTROLLER_NAMESPACE)
-    root = client.get_node(ua.NodeId(ua.String(controller), ua.Int16(ns)))
-    todo = [root]
+    level = [ua.NodeId(ua.String(controller), ua.Int16(ns))]
     found: list[Node] = []
     visited = 0
-    while todo and visited < MAX_OBJECTS:
-        node = todo.pop()
-        visited += 1
-        for ref in await node.get_references(refs=ua.ObjectIds.HasComponent, includesubtypes=True):
-            if not ref.IsForward:
-                continue
-            child = client.get_node(ref.NodeId)
-            if ref.NodeClass == ua.NodeClass.Variable:
-                found.append(child)
-            elif ref.NodeClass == ua.NodeClass.Object:
-                todo.append(child)
+    while level and visited < MAX_OBJECTS:
+        level = level[: MAX_OBJECTS - visited]
+        visited += len(level)
+        below: list[ua.NodeId] = []
+        for i in range(0, len(level), BATCH):
+            for result in await client.uaclient.browse(_browse(level[i : i + BATCH])):
+                result.StatusCode.check()
+                for ref in result.References:
+                    if not ref.IsForward:
+                        continue
+                    if ref.NodeClass == ua.NodeClass.Variable:
+                        found.append(client.get_node(ref.NodeId))
+                    elif ref.NodeClass == ua.NodeClass.Object:
+                        below.append(ref.NodeId)
+        level = below
     return found
+
+
+def _browse(nodes: list[ua.NodeId]) -> ua.BrowseParameters:
+    """HasComponent and its subtypes, forward, every node class, all result fields, no limit."""
+    params = ua.BrowseParameters()
+    params.View = ua.ViewDescription()
+    params.RequestedMaxReferencesPerNode = 0
+    for nodeid in nodes:
+        desc = ua.BrowseDescription()
+        desc.NodeId = nodeid
+        desc.BrowseDirection = ua.BrowseDirection.Forward
+        desc.ReferenceTypeId = ua.NodeId(ua.Int32(ua.ObjectIds.HasComponent))
+        desc.IncludeSubtypes = True
+        desc.NodeClassMask = 0
+        desc.ResultMask = ua.BrowseResultMask.All
+        params.NodesToBrowse.append(desc)
+    return params
 
 
 async def subscriber(
@@ -218,7 +240,10 @@ async def main_async(
         _emit("load_failed", error=[repr(e) for e in errors if isinstance(e, BaseException)] or "timeout")
         return 1
     items = ready.result()
-    _emit("load_started", time=time.time(), items=items, seconds=seconds, max_reads=max_reads)
+    _emit(
+        "load_started", time=time.time(), items=items, seconds=seconds, max_reads=max_reads,
+        setup_s=round(time.monotonic() - t_start, 3),
+    )  # fmt: skip
     remaining = seconds - (time.monotonic() - t_start)
     with contextlib.suppress(TimeoutError):
         await asyncio.wait_for(stop.wait(), max(0.0, remaining))

@@ -26,21 +26,25 @@ process (``softdcs run``, the gateway its supervised child, NoSecurity with anon
   a process costs with no loop at all.
 
 Bounded: every wait has a timeout (plant and controller ready :data:`READY_TIMEOUT_S`, load set-up,
-the windows); the whole bench takes about 12–15 minutes, most of it the 100-scan windows at 1 s.
+the windows); the whole bench takes about 12–15 minutes, most of it the 100-scan windows at 1 s and the
+load's set-up of ~90k monitored items.
 
-**Real-time.** Then 2000 loops once more with the engine at SCHED_FIFO :data:`SCAN_PRIORITY`
-(``--scan-priority``, as docker-compose.yml deploys it; the gateway it spawns, the plant and the
-load stay time-shared), one window: on two cores shared by four busy processes the time-shared
-scan waits for its turn, and this run shows how much of the lateness and execution is that.
+**Real-time** (``python -m bench.scale_live --real-time``). Then 2000 loops once more with the
+engine at SCHED_FIFO :data:`SCAN_PRIORITY` (``--scan-priority``, as docker-compose.yml deploys it;
+the gateway it spawns, the plant and the load stay time-shared), one window: on two cores shared
+by four busy processes the time-shared scan waits for its turn, and this run shows how much of the
+lateness and execution is that.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import os
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -60,7 +64,7 @@ WINDOWS = {BASELINE: 1, LOOPS: 2}
 SCAN_PRIORITY = 50  # SCHED_FIFO of the engine in the real-time run (as docker-compose.yml asks)
 
 READY_TIMEOUT_S = 180.0  # plant_ready; first_scan and gateway_ready
-LOAD_SETUP_S = 180.0  # the load's connect, browse and subscribe of ~90k items
+LOAD_SETUP_S = 300.0  # the load's connect, browse and subscribe of ~90k items (~90 s measured)
 LOAD_WARMUP_S = 10.0  # after the load is set up: discarded
 LOAD_WATCHDOG_S = 10.0
 """The load's sessions' is-alive probe: asyncua's 1 s default takes the server for lost whenever the
@@ -187,7 +191,36 @@ def _marginal(big: float, small: float, n_big: int, n_small: int) -> float:
     return (big - small) / ((n_big - n_small) / 1000.0)
 
 
-def report(base: SizeRun, big: SizeRun, rt: SizeRun) -> Section:
+def _real_time_rows(sec: Section, big: SizeRun, rt: SizeRun) -> None:
+    fb = big.load
+    sec.add(
+        f"  real-time: {rt.loops} loops again, the engine {rt.policy} (plant, gateway and load"
+        f" time-shared), {rt.load.windows} window"
+    )
+    fr = rt.load
+
+    def both(f: Figures, r: SizeRun) -> list[str]:
+        return [
+            f"{f.lateness_p50:.2f} / {f.lateness_p99:.2f} / {f.lateness_max:.2f}",
+            f"{f.overruns}",
+            f"{f.exec_p50:.1f} / {f.exec_p99:.1f}",
+            f"{r.cpu['engine']:.1f} / {r.cpu['gateway']:.1f}",
+            f"{r.gateway_ready_s:.2f}",
+        ]
+
+    labels = (
+        ("scan lateness p50 / p99 / max", "ms"),
+        ("overruns", ""),
+        ("scan execution p50 / p99", "ms"),
+        ("CPU engine / gateway (% of one core)", "%"),
+        ("controller spawn → gateway ready", "s"),
+    )
+    sec.add(f"  {'':<44} {'time-shared':>24}   {'real-time':>24}")
+    for (label, unit), shared, fifo in zip(labels, both(fb, big), both(fr, rt), strict=True):
+        sec.add(f"  {label:<44} {shared:>24}   {fifo:>24} {unit}")
+
+
+def report(base: SizeRun, big: SizeRun, rt: SizeRun | None = None) -> Section:
     sec = Section(
         f"live scale: {big.loops} AWO-DMC loops ({big.tags:,} tags) at a {SCAN_PERIOD_S:g} s scan, real time,"
         f" array plant I/O, under the live load; {base.loops} loops ({base.tags:,} tags) as the baseline"
@@ -244,32 +277,9 @@ def report(base: SizeRun, big: SizeRun, rt: SizeRun) -> Section:
                 f"  {label:<44} {_per_k(a, base.loops):10.1f} {_per_k(b, big.loops):10.1f}"
                 f" {_marginal(b, a, big.loops, base.loops):10.1f} {unit}"
             )
-    sec.add(
-        f"  real-time: {rt.loops} loops again, the engine {rt.policy} (plant, gateway and load"
-        f" time-shared), {rt.load.windows} window"
-    )
-    fr = rt.load
-
-    def both(f: Figures, r: SizeRun) -> list[str]:
-        return [
-            f"{f.lateness_p50:.2f} / {f.lateness_p99:.2f} / {f.lateness_max:.2f}",
-            f"{f.overruns}",
-            f"{f.exec_p50:.1f} / {f.exec_p99:.1f}",
-            f"{r.cpu['engine']:.1f} / {r.cpu['gateway']:.1f}",
-            f"{r.gateway_ready_s:.2f}",
-        ]
-
-    labels = (
-        ("scan lateness p50 / p99 / max", "ms"),
-        ("overruns", ""),
-        ("scan execution p50 / p99", "ms"),
-        ("CPU engine / gateway (% of one core)", "%"),
-        ("controller spawn → gateway ready", "s"),
-    )
-    sec.add(f"  {'':<44} {'time-shared':>24}   {'real-time':>24}")
-    for (label, unit), shared, fifo in zip(labels, both(fb, big), both(fr, rt), strict=True):
-        sec.add(f"  {label:<44} {shared:>24}   {fifo:>24} {unit}")
-    for r in (base, big, rt):
+    if rt is not None:
+        _real_time_rows(sec, big, rt)
+    for r in (base, big, *((rt,) if rt else ())):
         if r.warnings:
             worst = f", overrun scans took up to {max(r.overrun_exec_ms):.1f} ms" if r.overrun_exec_ms else ""
             sec.add(f"  {r.loops} loops: in the windows {r.warnings}{worst}")
@@ -285,26 +295,31 @@ def report(base: SizeRun, big: SizeRun, rt: SizeRun) -> Section:
         Goal(f"live scale: controller spawn to gateway ready, {big.loops} loops", big.gateway_ready_s,
              GOAL_READY_S, "s"),
         AtLeastGoal(f"live scale: tags served, {big.loops} loops", big.tags, GOAL_TAGS, "tags"),
-        Goal(f"live scale: scan lateness p99 under load, {rt.loops} loops, real-time", fr.lateness_p99,
-             GOAL_LATENESS_P99_MS, "ms"),
-        CountGoal(f"live scale: overruns under load, {rt.loops} loops, real-time", fr.overruns, GOAL_OVERRUNS,
-                  "overruns"),
     ]  # fmt: skip
+    if rt is not None:
+        sec.goals += [
+            Goal(f"live scale: scan lateness p99 under load, {rt.loops} loops, real-time",
+                 rt.load.lateness_p99, GOAL_LATENESS_P99_MS, "ms"),
+            CountGoal(f"live scale: overruns under load, {rt.loops} loops, real-time", rt.load.overruns,
+                      GOAL_OVERRUNS, "overruns"),
+        ]  # fmt: skip
     return sec
 
 
-def run() -> Section:
-    """The baseline size, the goal size, the goal size with a real-time engine: each with its own
-    plant and controller."""
+def run(real_time: bool = False) -> Section:
+    """The baseline size and the goal size, each with its own plant and controller; with
+    ``real_time`` the goal size once more with a real-time engine."""
     with tempfile.TemporaryDirectory(prefix="softdcs-bench-scale-live-") as tmp:
         base = run_size(BASELINE, Path(tmp))
         big = run_size(LOOPS, Path(tmp))
-        rt = run_size(LOOPS, Path(tmp), priority=SCAN_PRIORITY, windows=1)
+        rt = run_size(LOOPS, Path(tmp), priority=SCAN_PRIORITY, windows=1) if real_time else None
     return report(base, big, rt)
 
 
-def main() -> int:
-    sec = run()
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.scale_live", description=__doc__.splitlines()[0])
+    p.add_argument("--real-time", action="store_true", help="also 2000 loops with the engine at SCHED_FIFO")
+    sec = run(p.parse_args(argv).real_time)
     print(f"== {sec.title}", *sec.lines, *(g.line() for g in sec.goals), sep="\n")
     return 0
 

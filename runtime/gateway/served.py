@@ -25,6 +25,7 @@ from typing import Any, cast
 
 import structlog
 from asyncua import ua
+from asyncua.server.monitored_item_service import MonitoredItemValues
 
 from blocks import status
 from edge.opcua import values
@@ -88,6 +89,30 @@ KINDS: Mapping[Kind, Served] = {
     "string": Served(values.STRING, _str),
     "status": Served(values.UINT32, _uint32),
 }
+
+
+ASYNCUA_SET_CURRENT = MonitoredItemValues.set_current_datavalue
+"""asyncua's own, as imported (before :func:`share_monitored_values`): the test reads its source."""
+
+
+def share_monitored_values() -> None:
+    """Monitored items keep the value they were last given as it is, not a deep copy of it.
+
+    asyncua 2.1.0's ``MonitoredItemValues.set_current_datavalue`` deep-copies every value written
+    to a node once per monitored item on it, "to prevent referencing the inner value": a writer
+    that changed the ``DataValue`` after writing it would otherwise change the item's last value
+    too. Nothing in the gateway does: it writes a new ``DataValue`` for every value, and asyncua's
+    own writes replace the stored one, never change it (OPCUA_NOTES §3). The copy was a fifth of
+    the gateway's time with one subscriber on every tag of 500 loops. What an item compares and
+    sends is the same value either way; ``tests/test_monitored_values.py`` pins the original (it
+    must still be the deep copy this replaces), and the gateway's subscription tests still hold.
+    """
+    MonitoredItemValues.set_current_datavalue = _keep_current  # type: ignore[method-assign]
+
+
+def _keep_current(self: MonitoredItemValues, cur_val: ua.DataValue) -> None:
+    self.old_dvalue = self.current_dvalue
+    self.current_dvalue = cur_val
 
 
 @dataclass(slots=True)

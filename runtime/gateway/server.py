@@ -46,6 +46,7 @@ from runtime.gateway.engine_link import EngineLink
 from runtime.gateway.history_read import GatewayHistory, Historised
 from runtime.gateway.history_recorder import OFF, HistoryRecorder, HistorySettings, historised
 from runtime.gateway.history_store import HISTORY_FILE
+from runtime.gateway.served import share_monitored_values
 from runtime.gateway.sessions import carry_call_user
 from runtime.link.codec import gateway_codec
 from runtime.link.messages import CallResult, GatewayHello, Hello, Role, Scan, TagInfo, WriteResult
@@ -139,6 +140,7 @@ class Gateway:
 
     async def __aenter__(self) -> Gateway:
         self._started = time.monotonic()
+        share_monitored_values()
         server = self._server
         await server.init()
         server.set_endpoint(self.endpoint)
