@@ -17,7 +17,7 @@ from importlib.metadata import PackageNotFoundError, version
 
 from threadpoolctl import threadpool_info
 
-from bench import closed_loop, durable, faults, fuzz, history, link, live, qp, scale, secure
+from bench import closed_loop, durable, faults, fuzz, history, link, live, qp, scale, scale_live, secure
 from bench.timing import Section
 from runtime.graph.threads import single_threaded_blas
 
@@ -32,6 +32,7 @@ BENCHMARKS: dict[str, Callable[[], Section]] = {
     "faults": faults.run,
     "durable": durable.run,
     "scale": scale.run,
+    "scale_live": scale_live.run,
 }
 
 

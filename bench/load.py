@@ -41,6 +41,12 @@ BATCH = 500
 MAX_OBJECTS = 10_000  # browse bound: objects visited
 QUEUE_MAX = 200_000  # subscriber's client-side event queue (DROP_OLDEST beyond)
 CONNECT_TIMEOUT_S = 10.0
+SETUP_S = CONNECT_TIMEOUT_S * 3
+"""The default bound on set-up (connect, browse, subscribe); ``--setup-s`` for a large node."""
+WATCHDOG_S = 1.0
+"""How long a session waits for the server's answer to its is-alive probe before it takes the
+server for lost (asyncua's default); ``--watchdog-s`` for a large node, whose publish responses
+this one process takes longer than that to decode."""
 
 
 class _Counter(Observer):
@@ -56,30 +62,57 @@ class _Counter(Observer):
 
 
 async def browse_variables(client: Client, controller: str) -> list[Node]:
-    """Every Variable under Objects/<controller>, found by browsing (HasComponent, forward)."""
+    """Every Variable under Objects/<controller>, found by browsing (HasComponent, forward), one
+    level of objects at a time in Browse requests of :data:`BATCH` nodes (a node of 2000 loops has
+    over 4000 objects: one request each would be the load's set-up)."""
     ns = await client.get_namespace_index(CONTROLLER_NAMESPACE)
-    root = client.get_node(ua.NodeId(ua.String(controller), ua.Int16(ns)))
-    todo = [root]
+    level = [ua.NodeId(ua.String(controller), ua.Int16(ns))]
     found: list[Node] = []
     visited = 0
-    while todo and visited < MAX_OBJECTS:
-        node = todo.pop()
-        visited += 1
-        for ref in await node.get_references(refs=ua.ObjectIds.HasComponent, includesubtypes=True):
-            if not ref.IsForward:
-                continue
-            child = client.get_node(ref.NodeId)
-            if ref.NodeClass == ua.NodeClass.Variable:
-                found.append(child)
-            elif ref.NodeClass == ua.NodeClass.Object:
-                todo.append(child)
+    while level and visited < MAX_OBJECTS:
+        level = level[: MAX_OBJECTS - visited]
+        visited += len(level)
+        below: list[ua.NodeId] = []
+        for i in range(0, len(level), BATCH):
+            for result in await client.uaclient.browse(_browse(level[i : i + BATCH])):
+                result.StatusCode.check()
+                for ref in result.References:
+                    if not ref.IsForward:
+                        continue
+                    if ref.NodeClass == ua.NodeClass.Variable:
+                        found.append(client.get_node(ref.NodeId))
+                    elif ref.NodeClass == ua.NodeClass.Object:
+                        below.append(ref.NodeId)
+        level = below
     return found
 
 
+def _browse(nodes: list[ua.NodeId]) -> ua.BrowseParameters:
+    """HasComponent and its subtypes, forward, every node class, all result fields, no limit."""
+    params = ua.BrowseParameters()
+    params.View = ua.ViewDescription()
+    params.RequestedMaxReferencesPerNode = 0
+    for nodeid in nodes:
+        desc = ua.BrowseDescription()
+        desc.NodeId = nodeid
+        desc.BrowseDirection = ua.BrowseDirection.Forward
+        desc.ReferenceTypeId = ua.NodeId(ua.Int32(ua.ObjectIds.HasComponent))
+        desc.IncludeSubtypes = True
+        desc.NodeClassMask = 0
+        desc.ResultMask = ua.BrowseResultMask.All
+        params.NodesToBrowse.append(desc)
+    return params
+
+
 async def subscriber(
-    url: str, login: Login, controller: str, stop: asyncio.Event, ready: asyncio.Future[int]
+    url: str,
+    login: Login,
+    controller: str,
+    stop: asyncio.Event,
+    ready: asyncio.Future[int],
+    watchdog_s: float = WATCHDOG_S,
 ) -> dict[str, Any]:
-    client = await login.client(url, CONNECT_TIMEOUT_S)
+    client = await login.client(url, CONNECT_TIMEOUT_S, watchdog_s)
     counter = _Counter()
     client.uaclient.observer = counter
     await asyncio.wait_for(client.connect(), CONNECT_TIMEOUT_S)
@@ -124,9 +157,15 @@ async def subscriber(
 
 
 async def reader(
-    url: str, login: Login, controller: str, stop: asyncio.Event, ready: asyncio.Future[int], max_reads: int
+    url: str,
+    login: Login,
+    controller: str,
+    stop: asyncio.Event,
+    ready: asyncio.Future[int],
+    max_reads: int,
+    watchdog_s: float = WATCHDOG_S,
 ) -> dict[str, Any]:
-    client = await login.client(url, CONNECT_TIMEOUT_S)
+    client = await login.client(url, CONNECT_TIMEOUT_S, watchdog_s)
     await asyncio.wait_for(client.connect(), CONNECT_TIMEOUT_S)
     try:
         nodes = [n.nodeid for n in await browse_variables(client, controller)]
@@ -167,21 +206,29 @@ def _emit(event: str, **fields: Any) -> None:
     sys.stdout.flush()
 
 
-async def main_async(url: str, login: Login, controller: str, seconds: float, max_reads: int) -> int:
+async def main_async(
+    url: str,
+    login: Login,
+    controller: str,
+    seconds: float,
+    max_reads: int,
+    setup_s: float = SETUP_S,
+    watchdog_s: float = WATCHDOG_S,
+) -> int:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     ready: asyncio.Future[int] = loop.create_future()
     t_start = time.monotonic()
-    sub_task = asyncio.create_task(subscriber(url, login, controller, stop, ready))
-    read_task = asyncio.create_task(reader(url, login, controller, stop, ready, max_reads))
+    sub_task = asyncio.create_task(subscriber(url, login, controller, stop, ready, watchdog_s))
+    read_task = asyncio.create_task(reader(url, login, controller, stop, ready, max_reads, watchdog_s))
     # Set-up (connect, browse, subscribe) is bounded too, and a failing session ends it early.
     stopper = asyncio.create_task(stop.wait())
     watched: set[asyncio.Future[Any]] = {ready, sub_task, read_task, stopper}
     await asyncio.wait(
         watched,
-        timeout=CONNECT_TIMEOUT_S * 3,
+        timeout=setup_s,
         return_when=asyncio.FIRST_COMPLETED,
     )
     stopper.cancel()
@@ -193,7 +240,10 @@ async def main_async(url: str, login: Login, controller: str, seconds: float, ma
         _emit("load_failed", error=[repr(e) for e in errors if isinstance(e, BaseException)] or "timeout")
         return 1
     items = ready.result()
-    _emit("load_started", time=time.time(), items=items, seconds=seconds, max_reads=max_reads)
+    _emit(
+        "load_started", time=time.time(), items=items, seconds=seconds, max_reads=max_reads,
+        setup_s=round(time.monotonic() - t_start, 3),
+    )  # fmt: skip
     remaining = seconds - (time.monotonic() - t_start)
     with contextlib.suppress(TimeoutError):
         await asyncio.wait_for(stop.wait(), max(0.0, remaining))
@@ -219,11 +269,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--controller", default="CTRL1")
     p.add_argument("--seconds", type=float, required=True, help="upper bound on the load's duration")
     p.add_argument("--max-reads", type=int, required=True, help="upper bound on Read requests")
+    p.add_argument("--setup-s", type=float, default=SETUP_S, help="upper bound on connect, browse, subscribe")
+    p.add_argument("--watchdog-s", type=float, default=WATCHDOG_S, help="the sessions' is-alive probe period")
     session.add_arguments(p)
     a = p.parse_args(argv)
     if not a.url.startswith("opc.tcp://127.0.0.1:"):
         p.error("loopback endpoints only (opc.tcp://127.0.0.1:PORT/...)")
-    return asyncio.run(main_async(a.url, session.from_args(a), a.controller, a.seconds, a.max_reads))
+    return asyncio.run(
+        main_async(a.url, session.from_args(a), a.controller, a.seconds, a.max_reads, a.setup_s, a.watchdog_s)
+    )
 
 
 if __name__ == "__main__":

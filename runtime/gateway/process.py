@@ -21,6 +21,7 @@ from edge import logs
 from edge.security.endpoints import DEFAULT_POLICIES
 from edge.security.serving import Access
 from runtime.gateway.history_recorder import HistorySettings
+from runtime.gateway.served import share_monitored_values
 from runtime.gateway.server import DEFAULT_NAMESPACE_URI, Gateway, GatewayOptions
 from runtime.link.messages import ROLES
 
@@ -110,4 +111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """The gateway process; 0 on SIGINT/SIGTERM."""
     args = _parser().parse_args(argv)
     logs.configure()
+    # A patch of asyncua's class, so the process's decision (as logging is), not the Gateway's:
+    # a gateway run inside another process leaves that process's asyncua as it found it.
+    share_monitored_values()
     return asyncio.run(_serve(args))
