@@ -1,9 +1,10 @@
-"""The plant server's address space (drawn in :mod:`plant_sim.server`), built in one AddNodes call.
+"""The plant server's address space (drawn in :mod:`plant_sim.server`), built in one go.
 
-Every node is an :mod:`edge.opcua.nodes` item, as in the gateway: each attribute is right from the
-first moment a client can see the node, PV and MV are ``AnalogItemType`` with exactly EURange and
-EngineeringUnits, and 500 units build in well under a second (``instantiate`` and deleting its
-optional placeholders took over a minute).
+Every node goes in through :class:`edge.opcua.nodes.NodeInserter`, as in the gateway: exactly the
+nodes one AddNodes call would make, each with its first value, so each attribute is right from the
+first moment a client can see the node; PV and MV are ``AnalogItemType`` with exactly EURange and
+EngineeringUnits. (``instantiate`` and deleting its optional placeholders took over a minute for
+500 units; AddNodes and a write per variable 0.8–2.8 s.)
 
 :func:`build` also gives the write rules (:attr:`PlantNodes.types`): every variable of ours with its
 :class:`~edge.opcua.values.ValueType` if a client may write it, None if it is read-only.
@@ -18,7 +19,7 @@ from typing import cast
 
 from asyncua import Server, ua
 
-from edge.opcua.nodes import Variable, add_nodes, node_id, ns0, object_item, variable_items
+from edge.opcua.nodes import NodeInserter, Object, Variable, node_id, ns0
 from edge.opcua.values import DOUBLE, STRING, UINT32, ValueType, double_array
 from plant_sim.config import SIMULATION, PlantServerConfig, PlantUnit
 from plant_sim.simulator import PlantSimulator
@@ -79,9 +80,9 @@ class PlantNodes:
     types: dict[ua.NodeId, ValueType | None]
 
 
-def _in_folder(nodeid: ua.NodeId, name: str, folder: ua.NodeId, ns: int) -> ua.AddNodesItem:
+def _in_folder(nodeid: ua.NodeId, name: str, folder: ua.NodeId) -> Object:
     """An object a folder organises (a folder's references to what it holds are Organizes)."""
-    return object_item(nodeid, name, folder, ns, reference=ua.ObjectIds.Organizes)
+    return Object(nodeid, name, folder, reference=ua.ObjectIds.Organizes)
 
 
 def _unit_variables(ucfg: PlantUnit, sim: PlantSimulator, ns: int) -> tuple[UnitNodes, list[Variable]]:
@@ -178,24 +179,26 @@ def _simulation_variables(cfg: PlantServerConfig, ns: int) -> tuple[SimulationNo
 async def build(
     server: Server, ns: int, cfg: PlantServerConfig, sims: Sequence[PlantSimulator]
 ) -> PlantNodes:
-    """Add the plant under ``Objects`` in one AddNodes call; every value Good with both timestamps."""
+    """Add the plant under ``Objects`` in one go; every value Good with both timestamps."""
     plant = node_id(PLANT, ns)
-    objects = [object_item(plant, PLANT, ns0(ua.ObjectIds.ObjectsFolder), ns, folder=True)]
+    objects = [Object(plant, PLANT, ns0(ua.ObjectIds.ObjectsFolder), folder=True)]
     variables: list[Variable] = []
     units: list[UnitNodes] = []
     for ucfg, sim in zip(cfg.units, sims, strict=True):
-        objects.append(_in_folder(node_id(ucfg.tag, ns), ucfg.tag, plant, ns))
+        objects.append(_in_folder(node_id(ucfg.tag, ns), ucfg.tag, plant))
         unit, unit_vars = _unit_variables(ucfg, sim, ns)
         units.append(unit)
         variables += unit_vars
     variables += _array_variables(cfg.units, sims, ns)
-    objects.append(_in_folder(node_id(SIMULATION, ns), SIMULATION, plant, ns))
+    objects.append(_in_folder(node_id(SIMULATION, ns), SIMULATION, plant))
     simulation, sim_vars = _simulation_variables(cfg, ns)
     variables += sim_vars
-    await add_nodes(server, [*objects, *(item for v in variables for item in variable_items(v, ns))])
+    inserter = NodeInserter(server)
+    for obj in objects:
+        inserter.object(obj, ns)
     now = datetime.now(UTC)
     for v in variables:
-        await server.write_attribute_value(v.nodeid, good(v.type.variant(v.value), now))
+        inserter.variable(v, ns, good(v.type.variant(v.value), now))
     return PlantNodes(
         tuple(units),
         node_id(PV_ARRAY, ns),
