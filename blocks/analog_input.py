@@ -24,11 +24,17 @@ pv_status  status its quality
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import ClassVar
 
+import numpy as np
+
 from blocks import status
 from blocks.base import Inputs, Outputs, Port
+from blocks.batch import Rows, case_inputs, mask, split, take
+
+_BAD_BIT = 0x80000000  # OPC UA severity Bad (blocks.status.is_bad)
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,3 +83,31 @@ class AnalogInput:
         elif not status.is_bad(code) and not self._lo <= raw <= self._hi:
             code = status.BAD_OUT_OF_RANGE
         return {"pv": raw, "pv_status": code}, state
+
+    # --- a batch of cases (blocks.batch) ---------------------------------------------------------
+
+    def batch_state(self, states: Sequence[AnalogInputState]) -> list[AnalogInputState]:
+        return list(states)
+
+    def case_states(self, state: list[AnalogInputState]) -> list[AnalogInputState]:
+        return list(state)
+
+    def step_batch(
+        self, state: list[AnalogInputState], inputs: Inputs
+    ) -> tuple[Outputs, list[AnalogInputState]]:
+        """:meth:`step` for every case: a good value in range as arrays, the rest case by case."""
+        raw = inputs["raw"]
+        code = np.asarray(inputs["raw_status"])
+        common = mask(
+            np.isfinite(raw) & ((code & _BAD_BIT) == 0) & (self._lo <= raw) & (raw <= self._hi), len(state)
+        )
+
+        def vector(rows: Rows) -> Outputs:
+            ins = take(inputs, rows)
+            return {"pv": ins["raw"], "pv_status": ins["raw_status"]}
+
+        def scalar(i: int) -> Outputs:
+            out, _ = self.step(state[i], case_inputs(inputs, i))
+            return out
+
+        return split(len(state), common, vector, scalar, self.OUTPUTS), state

@@ -31,10 +31,14 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import ClassVar
 
+import numpy as np
+
 from blocks.base import Inputs, Outputs, Port
+from blocks.batch import ALL, Rows, case_inputs, mask, split, take
 
 
 @dataclass(slots=True)
@@ -43,6 +47,38 @@ class DeadTimeShifterState:
 
     queue: deque[float]
     last: float
+
+
+class DeadTimeShifterBatch:
+    """Every case's queue right-aligned in a ``(B, n_max + 1)`` array (newest last), its length
+    and the last output beside it (see :meth:`DeadTimeShifter.step_batch`)."""
+
+    def __init__(self, states: Sequence[DeadTimeShifterState], capacity: int) -> None:
+        self.size = len(states)
+        self.capacity = capacity
+        self.queue = np.zeros((self.size, capacity))
+        self.length = np.zeros(self.size, dtype=np.int64)
+        self.last = np.array([s.last for s in states], dtype=float)
+        self._rows = np.arange(self.size)
+        for i, s in enumerate(states):
+            self.put(i, s)
+
+    def row(self, i: int) -> DeadTimeShifterState:
+        n = int(self.length[i])
+        return DeadTimeShifterState(deque(self.queue[i, self.capacity - n :].tolist()), float(self.last[i]))
+
+    def put(self, i: int, state: DeadTimeShifterState) -> None:
+        n = len(state.queue)
+        self.length[i] = n
+        if n:
+            self.queue[i, self.capacity - n :] = state.queue
+        self.last[i] = state.last
+
+    def oldest(self, rows: Rows, n: np.ndarray, block: np.ndarray) -> np.ndarray:
+        """The value n + 1 places from the newest, per case (the one that leaves the queue)."""
+        index = self._rows if rows is ALL else np.arange(block.shape[0])
+        leaving: np.ndarray = block[index, self.capacity - 1 - n]
+        return leaving
 
 
 class DeadTimeShifter:
@@ -92,3 +128,37 @@ class DeadTimeShifter:
             y = state.last if math.isfinite(state.last) else x
         state.last = y
         return {"y": y, "n_act": n}, state
+
+    # --- a batch of cases (blocks.batch) ---------------------------------------------------------
+
+    def batch_state(self, states: Sequence[DeadTimeShifterState]) -> DeadTimeShifterBatch:
+        return DeadTimeShifterBatch(states, self.n_max + 1)
+
+    def case_states(self, state: DeadTimeShifterBatch) -> list[DeadTimeShifterState]:
+        return [state.row(i) for i in range(state.size)]
+
+    def step_batch(self, state: DeadTimeShifterBatch, inputs: Inputs) -> tuple[Outputs, DeadTimeShifterBatch]:
+        """:meth:`step` for every case: a delay that holds (the queue is n long, so one value enters
+        and the oldest leaves) as arrays; a change of n, the gap fill and the pass-through case by case."""
+        n = np.clip(np.asarray(inputs["n"], dtype=np.int64), 0, self.n_max)
+        common = mask(np.asarray(inputs["enable"], dtype=bool) & (state.length == n), state.size)
+
+        def vector(rows: Rows) -> Outputs:
+            ins = take(inputs, rows)
+            nr = np.broadcast_to(n, (state.size,))[rows]
+            block = state.queue[rows]
+            block[:, :-1] = block[:, 1:]
+            block[:, -1] = ins["x"]
+            if rows is not ALL:
+                state.queue[rows] = block
+            y = state.oldest(rows, nr, block)
+            state.last[rows] = y
+            return {"y": y, "n_act": nr.copy()}
+
+        def scalar(i: int) -> Outputs:
+            st = state.row(i)
+            out, st = self.step(st, case_inputs(inputs, i))
+            state.put(i, st)
+            return out
+
+        return split(state.size, common, vector, scalar, self.OUTPUTS), state

@@ -67,6 +67,7 @@ import numpy as np
 
 from blocks import modes, status
 from blocks.base import Inputs, Outputs, Port
+from blocks.batch import ALL, Rows, Stacked, StackedBatch, mask, take
 from blocks.limits import limit_move
 from blocks.modes import AUTO, IMAN, MAN, OOS
 from blocks.step_model import FloatArray, FreeResponseViews, extended_step
@@ -93,7 +94,7 @@ class DmcState:
     man_target: float
 
 
-class Dmc:
+class Dmc(StackedBatch):
     """DMC with bias feedback, QP-enforced output/rate limits and MAN/AUTO modes.
 
     Parameters
@@ -264,6 +265,56 @@ class Dmc:
             "qp_used": qp_used,
         }
         return outputs, state
+
+    # --- a batch of cases (blocks.batch) ---------------------------------------------------------
+
+    def step_batch(self, state: Stacked, inputs: Inputs) -> tuple[Outputs, Stacked]:
+        """:meth:`step` for every case: AUTO with no limit in force as arrays, the rest case by case."""
+        pv = inputs["pv"]
+        common = mask(
+            state.initialized
+            & ((np.asarray(inputs["pv_status"]) & _BAD_BIT) == 0)
+            & np.isfinite(pv)
+            & (np.asarray(inputs["mode_target"]) == AUTO)
+            & ((np.asarray(inputs["out_path_status"]) & _BAD_BIT) == 0)
+            & np.isfinite(inputs["sp"])
+            & (np.asarray(inputs["out_hi_lim"]) == _INF)
+            & (np.asarray(inputs["out_lo_lim"]) == -_INF)
+            & ~(np.asarray(inputs["out_rate_up"]) > 0.0)
+            & ~(np.asarray(inputs["out_rate_dn"]) > 0.0),
+            state.size,
+        )
+
+        def vector(rows: Rows) -> Outputs:
+            # The fast path of step, row-wise: the same operations in the same order.
+            ins = take(inputs, rows)
+            free = state.free[rows]
+            u_prev = state.out[rows]
+            yhat = free[:, 0].copy()
+            bias = ins["pv"] - yhat
+            # Row by row, not one matrix product: BLAS rounds a row's dot product differently with
+            # its neighbours, and a case must not depend on the batch it ran in.
+            k1_f = np.multiply(free[:, 1 : self.p + 1], self._k1).sum(axis=1)
+            u = u_prev + self._k1_sum * (ins["sp"] - bias) - k1_f
+            free[:, :-1] = free[:, 1:]
+            free += self._s_ext * (u - u_prev)[:, None]
+            if rows is not ALL:
+                state.free[rows] = free
+            state.out[rows] = u
+            state.man_target[rows] = u
+            return {
+                "out": u,
+                "out_status": status.GOOD,
+                "mode_actual": AUTO,
+                "in_auto": True,
+                "limited": False,
+                "saturated": (u >= ins["out_hi_lim"] - _EPS) | (u <= ins["out_lo_lim"] + _EPS),
+                "yhat": yhat,
+                "bias": bias,
+                "qp_used": False,
+            }
+
+        return self.step_rows(state, inputs, common, vector)
 
     @staticmethod
     def _manual_move(

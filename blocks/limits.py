@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-_EPS = 1e-9
+EPS = 1e-9
+"""What counts as a limit having changed a value (against rounding in the move arithmetic)."""
 
 
 def limit_move(target: float, last: float, hi: float, lo: float, up: float, dn: float) -> tuple[float, bool]:
@@ -18,4 +19,4 @@ def limit_move(target: float, last: float, hi: float, lo: float, up: float, dn: 
         u = last - dn
     u = min(u, hi)
     u = max(u, lo)
-    return u, abs(u - target) > _EPS
+    return u, abs(u - target) > EPS

@@ -30,9 +30,12 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
+import numpy as np
+
 from blocks import status
 from blocks.base import Inputs, Outputs, Port
-from blocks.limits import limit_move
+from blocks.batch import Rows, Stacked, StackedBatch, mask, take
+from blocks.limits import EPS, limit_move
 
 _INF = math.inf
 
@@ -44,7 +47,7 @@ class OutputLimiterState:
     last: float
 
 
-class OutputLimiter:
+class OutputLimiter(StackedBatch):
     """Clamp and rate-limit the plant output.
 
     Parameters
@@ -95,3 +98,27 @@ class OutputLimiter:
         st = status.GOOD_CLAMPED if limited else status.GOOD
         state.last = out
         return {"out": out, "out_status": st, "limited": limited, "sent": out}, state
+
+    # --- a batch of cases (blocks.batch) ---------------------------------------------------------
+
+    def step_batch(self, state: Stacked, inputs: Inputs) -> tuple[Outputs, Stacked]:
+        """:meth:`step` for every case: finite values without rate limits as arrays (``limit_move``
+        with no rate is a clamp), the rest case by case."""
+        common = mask(
+            np.isfinite(inputs["x"])
+            & np.isfinite(state.last)
+            & ~(np.asarray(inputs["rate_up"]) > 0.0)
+            & ~(np.asarray(inputs["rate_dn"]) > 0.0),
+            state.size,
+        )
+
+        def vector(rows: Rows) -> Outputs:
+            ins = take(inputs, rows)
+            x = ins["x"]
+            out = np.maximum(np.minimum(x, ins["hi"]), ins["lo"])
+            limited = np.abs(out - x) > EPS
+            state.last[rows] = out
+            st = np.where(limited, status.GOOD_CLAMPED, status.GOOD)
+            return {"out": out, "out_status": st, "limited": limited, "sent": out}
+
+        return self.step_rows(state, inputs, common, vector)

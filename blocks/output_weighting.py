@@ -52,7 +52,10 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
+import numpy as np
+
 from blocks.base import Inputs, Outputs, Port
+from blocks.batch import Rows, Stacked, StackedBatch, mask, take
 
 _INF = math.inf
 
@@ -84,7 +87,7 @@ def _inverse(up: float, u_ref: float, up_ref: float, a: float, b: float) -> floa
     return u_ref + math.copysign(abs(w) ** (1.0 / b), w) / a
 
 
-class OutputWeighting:
+class OutputWeighting(StackedBatch):
     """Deviation weighting with limit mapping.
 
     Parameters
@@ -186,3 +189,36 @@ class OutputWeighting:
             "u_man": u_man,
         }
         return outputs, self._keep(state, u, up, u_ref, up_ref, tracking)
+
+    # --- a batch of cases (blocks.batch) ---------------------------------------------------------
+
+    def step_batch(self, state: Stacked, inputs: Inputs) -> tuple[Outputs, Stacked]:
+        """:meth:`step` for every case: the linear map (b = 1, a valid) as arrays, the rest case by case."""
+        a_in = np.asarray(inputs["a"])
+        common = mask((a_in > 0.0) & np.isfinite(a_in) & (np.asarray(inputs["b"]) == 1.0), state.size)
+
+        def vector(rows: Rows) -> Outputs:
+            ins = take(inputs, rows)
+            a = ins["a"]
+            recapture = state.tracking[rows] | ins["sp_change"]
+            u_ref = np.where(recapture, state.u_last[rows], state.u_ref[rows])
+            up_ref = np.where(recapture, state.up_last[rows], state.up_ref[rows])
+            u = ins["u"]
+            up = up_ref + a * (u - u_ref)
+            tracking = np.logical_not(ins["in_auto"])
+            inv_a = 1.0 / a
+            state.u_last[rows] = u
+            state.up_last[rows] = up
+            state.u_ref[rows] = np.where(tracking, u, u_ref)
+            state.up_ref[rows] = np.where(tracking, up, up_ref)
+            state.tracking[rows] = tracking
+            return {
+                "up": up,
+                "u_hi_lim": u + (ins["out_hi_lim"] - up) * inv_a,
+                "u_lo_lim": u + (ins["out_lo_lim"] - up) * inv_a,
+                "u_rate_up": ins["out_rate_up"] * inv_a,
+                "u_rate_dn": ins["out_rate_dn"] * inv_a,
+                "u_man": u + (ins["out_man"] - up) * inv_a,
+            }
+
+        return self.step_rows(state, inputs, common, vector)

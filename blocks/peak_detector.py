@@ -68,12 +68,15 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import ClassVar
 
 from blocks import status
 from blocks.base import Inputs, Outputs, Port
 from blocks.divergence import DivergenceWatch
+from blocks.peak_batch import PeakBatch
+from blocks.peak_batch import step_batch as _step_batch
 from blocks.peak_search import NONE as _NONE
 from blocks.peak_search import PeakSearch, PeakTrack
 
@@ -310,6 +313,18 @@ class PeakDetector:
             "events": events,
         }
         return out, st
+
+    # --- a batch of cases (blocks.batch, blocks.peak_batch) -----------------------------------
+
+    def batch_state(self, states: Sequence[PeakDetectorState]) -> PeakBatch:
+        return PeakBatch(states, self.smooth_n + 1)
+
+    def case_states(self, state: PeakBatch) -> list[PeakDetectorState]:
+        return [state.row(i) for i in range(state.size)]
+
+    def step_batch(self, state: PeakBatch, inputs: Inputs) -> tuple[Outputs, PeakBatch]:
+        """:meth:`step` for every case: the scans between events as arrays, the others one by one."""
+        return _step_batch(self, state, inputs), state
 
     def _differentiate(
         self, st: PeakDetectorState, y: float, yhat: float, y_ok: bool

@@ -32,8 +32,11 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
+import numpy as np
+
 from blocks import status
 from blocks.base import Inputs, Outputs, Port
+from blocks.batch import Rows, Stacked, StackedBatch, mask, take
 
 _INF = math.inf
 
@@ -45,7 +48,7 @@ class SetpointLimiterState:
     sp: float
 
 
-class SetpointLimiter:
+class SetpointLimiter(StackedBatch):
     """Clamp and ramp the operator setpoint.
 
     Parameters
@@ -100,3 +103,30 @@ class SetpointLimiter:
         st = status.GOOD if sp == target else status.GOOD_CLAMPED
         state.sp = sp
         return {"sp": sp, "sp_status": st, "sp_goal": want}, state
+
+    # --- a batch of cases (blocks.batch) ---------------------------------------------------------
+
+    def step_batch(self, state: Stacked, inputs: Inputs) -> tuple[Outputs, Stacked]:
+        """:meth:`step` for every case: a finite target without rate limits as arrays, the rest one
+        by one."""
+        common = mask(
+            np.isfinite(inputs["sp_target"])
+            & np.isfinite(state.sp)
+            & ~(np.asarray(inputs["sp_rate_up"]) > 0.0)
+            & ~(np.asarray(inputs["sp_rate_dn"]) > 0.0),
+            state.size,
+        )
+
+        def vector(rows: Rows) -> Outputs:
+            ins = take(inputs, rows)
+            target, hi, lo = ins["sp_target"], ins["sp_hi_lim"], ins["sp_lo_lim"]
+            want = np.minimum(np.maximum(target, lo), hi)
+            sp = np.minimum(np.maximum(want, lo), hi)
+            state.sp[rows] = sp
+            return {
+                "sp": sp,
+                "sp_status": np.where(sp == target, status.GOOD, status.GOOD_CLAMPED),
+                "sp_goal": want,
+            }
+
+        return self.step_rows(state, inputs, common, vector)

@@ -83,9 +83,11 @@ model_*         real   model_k, model_tau_s, model_theta_s, model_nrmse: the FOP
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import ClassVar
 
 from blocks import status
+from blocks.adapt_batch import AdaptBatch, WeightUpdaterBatch
 from blocks.adapt_state import (
     CONVERGED,
     DECLINED,
@@ -281,6 +283,9 @@ class WeightUpdater:
         self._guard = UpdateGuard(self.overshoot_limit, self.guard_overshoot, self.guard_iae)
         self._gate = UpdateGate(check, self.overshoot_limit, float(ts_s), bool(confirm))
         self.init: Weights = (float(a_init), float(b_init), int(n_init))
+        self._batch = AdaptBatch(
+            self.step, self._outputs, check.record_size if check else 0, self.overshoot_limit, self.OUTPUTS
+        )
 
     def initial_state(self) -> WeightUpdaterState:
         a, b, n = self.init
@@ -330,6 +335,18 @@ class WeightUpdater:
         if st.measured:
             st = self._learn(st, inputs)
         return self._outputs(st), st
+
+    # --- a batch of cases (blocks.batch, blocks.adapt_batch) -----------------------------------
+
+    def batch_state(self, states: Sequence[WeightUpdaterState]) -> WeightUpdaterBatch:
+        return self._batch.batch_state(states)
+
+    def case_states(self, state: WeightUpdaterBatch) -> list[WeightUpdaterState]:
+        return self._batch.case_states(state)
+
+    def step_batch(self, state: WeightUpdaterBatch, inputs: Inputs) -> tuple[Outputs, WeightUpdaterBatch]:
+        """:meth:`step` for every case: the scans with nothing new as arrays, the others one by one."""
+        return self._batch.step_batch(state, inputs)
 
     # --- the operator -------------------------------------------------------------------------
 

@@ -38,19 +38,32 @@ def test_a_case_is_the_model_scaled() -> None:
 
 
 def test_verdicts_match_per_case_studies(local_rows: list[dict]) -> None:
-    """Each row is what softdcs sim --compare says of that case."""
+    """Each row is what softdcs sim --compare says of that case (the map ran the cases as a batch,
+    which equals the per-case runs to rounding: the DMC's dot products are one matrix product)."""
     cfg = load_scenario(SIM_C)
     assert [r["index"] for r in local_rows] == list(range(4))
     for row, case in zip(local_rows, SMALL.cases(), strict=True):
         summary = run_study(case_config(cfg, case), PAPER_DIR, compare=True).summary
         awo, dmc = summary["runs"]["awo"], summary["runs"]["dmc"]
         assert (row["plant_stable_awo"], row["plant_stable_dmc"]) == (awo["stable"], dmc["stable"])
-        assert (row["a"], row["n"]) == (awo["a"], awo["n"])
-        assert row["iae_awo"] == pytest.approx(awo["iae_total"], rel=1e-12)
-        assert row["iae_dmc"] == pytest.approx(dmc["iae_total"], rel=1e-12)
+        assert row["a"] == pytest.approx(awo["a"], rel=1e-9) and row["n"] == awo["n"]
+        assert row["iae_awo"] == pytest.approx(awo["iae_total"], rel=1e-9)
+        assert row["iae_dmc"] == pytest.approx(dmc["iae_total"], rel=1e-9)
         assert row["harms"] == len(harms(summary))
     # Plant gain 0.7 of the model's (faster τ too): a sluggish loop, and AWO speeds it up.
     assert local_rows[0]["verdict"] == "improved" and local_rows[0]["a"] > 1.1
+
+
+def test_the_batch_and_the_per_case_runs_give_the_same_table(local_rows: list[dict]) -> None:
+    per_case = run_map(load_scenario(SIM_C), PAPER_DIR, SMALL, workers=1, batched=False)
+    assert len(per_case) == len(local_rows)
+    for a, b in zip(local_rows, per_case, strict=True):
+        assert a.keys() == b.keys()
+        for key, value in b.items():
+            if isinstance(value, float):
+                assert a[key] == pytest.approx(value, rel=1e-9, abs=1e-12, nan_ok=True), key
+            else:
+                assert a[key] == value, key
 
 
 def test_processes_and_serial_give_the_same_table(local_rows: list[dict]) -> None:

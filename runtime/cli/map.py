@@ -30,6 +30,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, help="local worker processes (default: every core; 1: serial)")
     p.add_argument("--dask", metavar="ADDRESS", help="run on the dask.distributed scheduler at ADDRESS")
     p.add_argument("--out", help="output directory (default out/map/<scenario>)")
+    p.add_argument(
+        "--per-case",
+        action="store_true",
+        help="run each case on its own instead of in batches (the reference the batches are checked against)",
+    )
 
 
 def cmd_map(args: argparse.Namespace) -> int:
@@ -69,11 +74,14 @@ def _run(args: argparse.Namespace, path: Path, cfg: ScenarioConfig, m: MapGrid) 
         workers=args.workers,
         dask_address=args.dask,
         progress=robustness.progress_bar(),
+        batched=not args.per_case,
     )
     elapsed = time.perf_counter() - t0
     out.mkdir(parents=True, exist_ok=True)  # only once there is something to write
     robustness_report.write_csv(rows, out / "cases.csv")
-    robustness_report.write_json(cfg.scenario, grid, rows, out / "map.json", {"elapsed_s": elapsed})
+    robustness_report.write_json(
+        cfg.scenario, grid, rows, out / "map.json", {"elapsed_s": elapsed, "batched": not args.per_case}
+    )
     pngs = robustness_report.write_heatmaps(rows, grid, out, cfg.scenario)
     c = robustness.counts(rows)
     print(

@@ -50,6 +50,14 @@ class _Statement:
     steps: set[int] = field(default_factory=set)
 
 
+def check_parameter(graph: CompiledGraph, block: str, port: str) -> None:
+    """Raise :class:`ConfigError` unless ``block.port`` is a parameter of ``graph`` (an undriven input)."""
+    if block not in graph.inputs or port not in graph.inputs[block]:
+        raise ConfigError(f"no input {block}.{port}")
+    if (block, port) in graph.driven:
+        raise ConfigError(f"{block}.{port} is driven by a connection, not a parameter")
+
+
 @dataclass(frozen=True, slots=True)
 class Command:
     """Set input ``port`` of ``block`` to ``value`` at the start of the next scan."""
@@ -103,10 +111,7 @@ class Executor:
 
     def check_command(self, block: str, port: str) -> None:
         """Raise :class:`ConfigError` unless ``block.port`` is a parameter (an undriven input)."""
-        if block not in self.inputs or port not in self.inputs[block]:
-            raise ConfigError(f"no input {block}.{port}")
-        if (block, port) in self.graph.driven:
-            raise ConfigError(f"{block}.{port} is driven by a connection, not a parameter")
+        check_parameter(self.graph, block, port)
 
     def submit(self, command: Command) -> None:
         """Queue a parameter write for the start of the next scan."""

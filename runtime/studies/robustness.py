@@ -42,7 +42,7 @@ from plant_sim.config import FopdtPlant, SopdtPlant
 from runtime.graph.threads import single_threaded_blas
 from runtime.studies import analysis
 from runtime.studies.goal import harms
-from runtime.studies.sim import run_scenario
+from runtime.studies.sim import SimResult, run_batch, run_scenario
 
 
 class GridError(ValueError):
@@ -53,7 +53,11 @@ class GridError(ValueError):
 VERDICTS = ("stabilised", "improved", "unchanged", "harmed", "unstable")
 IMPROVED_IAE = 0.95
 CHUNK = 8
-"""Cases per task: enough to amortise a task's overhead, few enough to balance the workers."""
+"""Cases per task run case by case: enough to amortise a task's overhead, few enough to balance
+the workers."""
+BATCH = 250
+"""Most cases per task run as one batch: a scan's array work grows with the batch while its
+Python overhead does not, and past a few hundred cases the arrays leave the cache."""
 
 
 @dataclass(frozen=True)
@@ -139,12 +143,26 @@ def case_config(cfg: ScenarioConfig, case: Case) -> ScenarioConfig:
 
 
 def run_case(cfg: ScenarioConfig, base_dir: Path, case: Case) -> dict[str, Any]:
-    """One row of the table: both runs of ``case``, their metrics and the verdict."""
+    """One row of the table: both runs of ``case``, their metrics and the verdict (case by case)."""
     c = case_config(cfg, case)
+    awo = run_scenario(c, base_dir, adapt=True)
+    dmc = run_scenario(c, base_dir, adapt=False)
+    return _row(c, case, awo, dmc)
+
+
+def run_cases(cfg: ScenarioConfig, base_dir: Path, cases: Sequence[Case]) -> list[dict[str, Any]]:
+    """:func:`run_case` for each of ``cases``, the runs in lockstep as two batches
+    (:func:`runtime.studies.sim.run_batch`): the same rows."""
+    configs = [case_config(cfg, c) for c in cases]
+    awo = run_batch(configs, base_dir, adapt=True)
+    dmc = run_batch(configs, base_dir, adapt=False)
+    return [_row(*row) for row in zip(configs, cases, awo, dmc, strict=True)]
+
+
+def _row(c: ScenarioConfig, case: Case, awo_res: SimResult, dmc_res: SimResult) -> dict[str, Any]:
     ts = c.scan_period_s
     runs: dict[str, dict[str, Any]] = {}
-    for name, adapt in (("awo", True), ("dmc", False)):
-        res = run_scenario(c, base_dir, adapt=adapt)
+    for name, res in (("awo", awo_res), ("dmc", dmc_res)):
         steps = analysis.step_metrics(res.trend, ts, c.loop.sp_init)
         runs[name] = {
             "stable": analysis.is_stable(res.trend, c.plant.measurement_noise_std),
@@ -152,6 +170,7 @@ def run_case(cfg: ScenarioConfig, base_dir: Path, case: Case) -> dict[str, Any]:
             "iae": float(sum(s["iae"] for s in steps)),
             "final": res.final,
             "updates": len(res.updates),
+            "qp_solves": res.qp_solves,
         }
     awo, dmc = runs["awo"], runs["dmc"]
     found = harms({"runs": {"awo": awo, "dmc": dmc}})
@@ -173,6 +192,8 @@ def run_case(cfg: ScenarioConfig, base_dir: Path, case: Case) -> dict[str, Any]:
         "n": int(awo["final"]["n"]),
         "updates": awo["updates"],
         "harms": len(found),
+        "qp_solves_dmc": dmc["qp_solves"],
+        "qp_solves_awo": awo["qp_solves"],
         "verdict": verdict,
     }
 
@@ -185,12 +206,17 @@ def _verdict(awo_stable: bool, dmc_stable: bool, harmed: bool, iae_awo: float, i
     return "improved" if iae_awo <= IMPROVED_IAE * iae_dmc else "unchanged"
 
 
-def run_chunk(cfg: ScenarioConfig, base_dir: Path, cases: Sequence[Case]) -> list[dict[str, Any]]:
-    """A task: several cases, in order (what a worker process or a dask worker runs).
+def run_chunk(
+    cfg: ScenarioConfig, base_dir: Path, cases: Sequence[Case], batched: bool = True
+) -> list[dict[str, Any]]:
+    """A task: several cases, in order (what a worker process or a dask worker runs), as one batch
+    or case by case.
 
     With one BLAS thread (:mod:`runtime.graph.threads`): a dask worker is nobody's entry point here.
     """
     with single_threaded_blas():
+        if batched:
+            return run_cases(cfg, base_dir, cases)
         return [run_case(cfg, base_dir, c) for c in cases]
 
 
@@ -205,13 +231,17 @@ def run_map(
     workers: int | None = None,
     dask_address: str | None = None,
     progress: Progress | None = None,
+    batched: bool = True,
 ) -> list[dict[str, Any]]:
     """Every case of ``grid``, in case order: on ``workers`` local processes (default: every core;
-    1: in this process) or on the dask.distributed scheduler at ``dask_address``."""
+    1: in this process) or on the dask.distributed scheduler at ``dask_address``; each task a batch
+    of cases in lockstep, or with ``batched=False`` case by case (the reference the batch is
+    checked against)."""
     cases = grid.cases()
     for c in {(c.theta, c.structural): c for c in cases}.values():
         case_config(cfg, c)  # a bad axis fails here, before anything runs
-    chunks = [cases[i : i + CHUNK] for i in range(0, len(cases), CHUNK)]
+    size = _chunk_size(len(cases), workers or os.cpu_count() or 1, batched)
+    chunks = [cases[i : i + size] for i in range(0, len(cases), size)]
     done = 0
     rows: list[dict[str, Any]] = []
 
@@ -224,13 +254,13 @@ def run_map(
             progress(done, len(cases))
 
     if dask_address is not None:
-        _run_dask(cfg, base_dir, chunks, dask_address, tick)
+        _run_dask(cfg, base_dir, chunks, dask_address, tick, batched)
     elif (workers or os.cpu_count() or 1) <= 1 or len(chunks) == 1:
         for chunk in chunks:
-            tick(run_chunk(cfg, base_dir, chunk))
+            tick(run_chunk(cfg, base_dir, chunk, batched))
     else:
         with ProcessPoolExecutor(max_workers=workers or os.cpu_count()) as pool:
-            futures = [pool.submit(run_chunk, cfg, base_dir, chunk) for chunk in chunks]
+            futures = [pool.submit(run_chunk, cfg, base_dir, chunk, batched) for chunk in chunks]
             for fut in as_completed(futures):
                 tick(fut.result())
     return sorted(rows, key=lambda r: int(r["index"]))
@@ -242,13 +272,28 @@ def _run_dask(
     chunks: list[list[Case]],
     address: str,
     tick: Callable[[Iterable[dict[str, Any]]], None],
+    batched: bool,
 ) -> None:
     # Imported here: only a --dask run pays for loading dask, and its API is untyped (Any).
     dd: Any = importlib.import_module("dask.distributed")
+    n = len(chunks)
     with dd.Client(address) as client:
-        futures = client.map(run_chunk, [cfg] * len(chunks), [base_dir] * len(chunks), chunks, pure=False)
+        futures = client.map(run_chunk, [cfg] * n, [base_dir] * n, chunks, [batched] * n, pure=False)
         for fut in dd.as_completed(futures):
             tick(fut.result())
+
+
+def _chunk_size(cases: int, workers: int, batched: bool) -> int:
+    """Cases per task: case by case, :data:`CHUNK`; as batches, two tasks per worker (so the last
+    one does not leave a core idle for long) of at most :data:`BATCH`."""
+    if not batched:
+        return CHUNK
+    return max(1, min(BATCH, math.ceil(cases / (2 * workers))))
+
+
+def qp_cases(rows: Sequence[dict[str, Any]]) -> int:
+    """Cases in which a run solved the constrained QP at least once (their scans ran case by case)."""
+    return sum(1 for r in rows if r["qp_solves_dmc"] or r["qp_solves_awo"])
 
 
 def counts(rows: Sequence[dict[str, Any]]) -> dict[str, int]:

@@ -21,7 +21,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import BoundaryNorm, ListedColormap, TwoSlopeNorm
 from matplotlib.figure import Figure
 
-from runtime.studies.robustness import Grid, counts
+from runtime.studies.robustness import Grid, counts, qp_cases
 
 COLUMNS = (
     "index", "gain", "tau", "theta", "structural", "seed", "plant_stable_dmc", "plant_stable_awo",
@@ -51,6 +51,7 @@ def write_json(
             "noise_seeds": grid.noise_seeds,
         },
         "counts": counts(rows),
+        "qp_cases": qp_cases(rows),
         **extra,
     }
     path.write_text(json.dumps(doc, indent=2) + "\n")

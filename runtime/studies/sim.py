@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import operator
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,10 +23,11 @@ from blocks.peak_detector import EV_FIRST_PEAK, EV_ONSETS, EV_SECOND_PEAK, EV_SP
 from blocks.step_model import FloatArray
 from blocks.weight_updater import ROLLED_BACK
 from configs.schema import ScenarioConfig
-from runtime.graph.executor import Executor
+from runtime.graph.batch import BatchExecutor
+from runtime.graph.executor import Command, Executor
 from runtime.graph.spec import compile_graph
 from runtime.loop.qp import daqp_solver
-from runtime.loop.template import LoopRefs, LoopView, build_loop
+from runtime.loop.template import LoopGraph, LoopRefs, LoopView, build_loop
 
 TREND_COLUMNS = (
     "t_s", "sp", "sp_target", "pv", "yhat", "yp", "yhatp", "u", "up", "mv",
@@ -67,6 +69,8 @@ class SimResult:
     events: list[dict[str, Any]] = field(default_factory=list)
     updates: list[dict[str, float]] = field(default_factory=list)
     final: dict[str, float] = field(default_factory=dict)
+    qp_solves: int = 0
+    """Scans whose move came from the constrained QP (the unconstrained one broke a limit)."""
 
 
 class _Recorder:
@@ -97,16 +101,21 @@ class _Recorder:
         return out
 
 
+def _loop_graph(cfg: ScenarioConfig, base_dir: Path, adapt: bool) -> LoopGraph:
+    """The scenario's loop; ``adapt=False``: plain DMC (the AWO layer built but disabled)."""
+    lp = cfg.loop.to_params(cfg.scan_period_s, base_dir)
+    if not adapt:
+        lp = dataclasses.replace(lp, awo=dataclasses.replace(lp.awo, enable=False))
+    return build_loop(cfg.loop.tag, lp, daqp_solver)
+
+
 def run_scenario(
     cfg: ScenarioConfig, base_dir: Path, *, adapt: bool = True, seed: int | None = None
 ) -> SimResult:
     """Run a scenario in simulated time; ``adapt=False`` is plain DMC on the same plant and noise."""
     ts = cfg.scan_period_s
     loop = cfg.loop
-    lp = loop.to_params(ts, base_dir)
-    if not adapt:
-        lp = dataclasses.replace(lp, awo=dataclasses.replace(lp.awo, enable=False))
-    graph = build_loop(loop.tag, lp, daqp_solver)
+    graph = _loop_graph(cfg, base_dir, adapt)
     refs = graph.refs
     ex = Executor(compile_graph(graph.spec))
     plant = cfg.plant.build(ts, loop.out_init, cfg.seed if seed is None else seed)
@@ -118,6 +127,8 @@ def run_scenario(
     pv_hist: list[float] = []
     pv_col = pv_hist.append
     peaks = ex.position(refs.signals["events"][0])
+    dmc = ex.position(refs.signals["u"][0])
+    qp_solves = 0
     event_scans: list[tuple[int, dict[str, Any]]] = []
     pv_ch, mv_ch = refs.pv_channel, refs.mv_channel
     reads: dict[str, tuple[float, int]] = {}
@@ -136,6 +147,7 @@ def run_scenario(
         po = outputs[peaks]
         if po["events"]:
             event_scans.append((k, dict(po)))
+        qp_solves += outputs[dmc]["qp_used"]
     columns = {"t_s": np.arange(n) * ts, "pv": np.asarray(pv_hist, dtype=float), **recorder.columns(n)}
     trend = {c: columns[c] for c in TREND_COLUMNS}
     events, updates = _events(trend, event_scans, ts)
@@ -143,7 +155,114 @@ def run_scenario(
     final: dict[str, float] = {"a": float(view.signal("a")), "b": float(view.signal("b"))}
     for key, signal in _FINAL_INT.items():
         final[key] = int(view.signal(signal))
-    return SimResult(trend=trend, events=events, updates=updates, final=final)
+    return SimResult(trend=trend, events=events, updates=updates, final=final, qp_solves=int(qp_solves))
+
+
+_EVENT_PORTS = (
+    "events", "y_onset_k", "yhat_onset_k", "y1_k", "yhat1_k", "y1", "yhat1", "y2_k", "yhat2_k", "y2", "yhat2",
+)  # fmt: skip
+"""What :func:`_events` reads of the peak detector's outputs on an event scan."""
+
+
+def _same_but_plant(cfgs: Sequence[ScenarioConfig]) -> None:
+    first = cfgs[0].model_dump(exclude={"plant", "seed"})
+    for i, c in enumerate(cfgs[1:], 1):
+        if c.model_dump(exclude={"plant", "seed"}) != first:
+            raise ValueError(
+                f"case {i}: a batch runs one loop and one schedule; only the plant and the seed may differ"
+            )
+
+
+def run_batch(cfgs: Sequence[ScenarioConfig], base_dir: Path, *, adapt: bool = True) -> list[SimResult]:
+    """:func:`run_scenario` for each of ``cfgs`` at once, in lockstep (:mod:`runtime.graph.batch`).
+
+    The configurations must differ only in their plant and seed: one loop, one setpoint schedule.
+    Each result equals the per-case run's to rounding (``tests/test_map_batch.py``).
+    """
+    if not cfgs:
+        return []
+    _same_but_plant(cfgs)
+    cfg = cfgs[0]
+    ts = cfg.scan_period_s
+    loop = cfg.loop
+    graph = _loop_graph(cfg, base_dir, adapt)
+    refs = graph.refs
+    keep = {refs.signals[s] for s in (*_RECORD.values(), "a", "b", *_FINAL_INT.values())}
+    keep |= {(refs.signals["events"][0], p) for p in _EVENT_PORTS}
+    keep.add((refs.signals["u"][0], "qp_used"))
+    ex = BatchExecutor(compile_graph(graph.spec), len(cfgs), keep=keep)
+    plants = [c.plant.build(ts, loop.out_init, c.seed) for c in cfgs]
+    n = round(cfg.duration_s / ts)
+    schedule = {round(s.t_s / ts): refs.set("sp_target", s.sp) for s in cfg.setpoints}
+    run = _lockstep(ex, refs, plants, n, schedule)
+    t: FloatArray = np.arange(n, dtype=np.float64) * ts
+    finals = {key: np.broadcast_to(ex.output(*refs.signals[s]), (len(cfgs),)) for key, s in _FINAL.items()}
+    results = []
+    for i in range(len(cfgs)):
+        trend: dict[str, FloatArray] = {"t_s": t, "pv": run.pv[:, i].copy()}
+        trend |= {c: run.columns[c][:, i].copy() for c in run.columns}
+        trend = {c: trend[c] for c in TREND_COLUMNS}
+        events, updates = _events(trend, run.event_scans[i], ts)
+        final: dict[str, float] = {"a": float(finals["a"][i]), "b": float(finals["b"][i])}
+        for key in _FINAL_INT:
+            final[key] = int(finals[key][i])
+        results.append(SimResult(trend, events, updates, final, int(run.qp_solves[i])))
+    return results
+
+
+_FINAL = {"a": "a", "b": "b", **_FINAL_INT}
+
+
+@dataclass
+class _Lockstep:
+    """What a batch run recorded: the PV and the trend columns as (samples, cases), each case's
+    event scans, and its QP solves."""
+
+    pv: FloatArray
+    columns: dict[str, FloatArray]
+    event_scans: list[list[tuple[int, dict[str, Any]]]]
+    qp_solves: np.ndarray
+
+
+def _lockstep(
+    ex: BatchExecutor, refs: LoopRefs, plants: Sequence[Any], n: int, schedule: dict[int, list[Command]]
+) -> _Lockstep:
+    size = ex.size
+    recorded = [
+        (col, ex.position(b), p) for col, (b, p) in ((c, refs.signals[s]) for c, s in _RECORD.items())
+    ]
+    rows: dict[str, list[Any]] = {col: [] for col, _, _ in recorded}
+    pv_rows: list[FloatArray] = []
+    outputs = ex.outputs
+    pi = ex.position(refs.signals["events"][0])
+    di = ex.position(refs.signals["u"][0])
+    qp_solves = np.zeros(size, dtype=np.int64)
+    event_scans: list[list[tuple[int, dict[str, Any]]]] = [[] for _ in range(size)]
+    pv_ch, mv_ch = refs.pv_channel, refs.mv_channel
+    good = np.full(size, status.GOOD, dtype=np.int64)
+    for k in range(n):
+        for cmd in schedule.get(k, ()):
+            ex.submit(cmd)
+        y = np.array([plant.measure() for plant in plants])
+        mv = np.broadcast_to(ex.scan({pv_ch: (y, good)})[mv_ch], (size,)).tolist()
+        for plant, u in zip(plants, mv, strict=True):
+            plant.apply(u)
+            plant.advance()
+        pv_rows.append(y)
+        for col, bi, p in recorded:
+            rows[col].append(outputs[bi][p])
+        po = outputs[pi]
+        ev = po["events"]
+        if np.any(ev):
+            for i in np.flatnonzero(np.broadcast_to(ev, (size,))).tolist():
+                event_scans[i].append(
+                    (k, {p: np.broadcast_to(po[p], (size,))[i].item() for p in _EVENT_PORTS})
+                )
+        qp_solves += outputs[di]["qp_used"]
+    columns = {
+        col: np.stack([np.broadcast_to(v, (size,)) for v in r]).astype(np.float64) for col, r in rows.items()
+    }
+    return _Lockstep(np.stack(pv_rows), columns, event_scans, qp_solves)
 
 
 def _events(
