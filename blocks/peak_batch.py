@@ -101,6 +101,9 @@ class _Look:
     y_bar: np.ndarray
     abs_e: np.ndarray
     event: np.ndarray
+    watch: np.ndarray
+    crossed: np.ndarray
+    grow: np.ndarray
 
 
 def step_batch(det: PeakDetector, st: PeakBatch, inputs: Any) -> dict[str, Any]:
@@ -143,9 +146,18 @@ def _look(det: PeakDetector, st: PeakBatch, inputs: Any) -> _Look:
     dr = a["dr"]
     e = sgn * (a["r"] - y_bar)
     abs_e = np.abs(e)
+    # DivergenceWatch.watch: a half-cycle ends (crossed) or the error is beyond the runaway bound;
+    # only the pulse it may send is an event.
     crossed = a["e_sign"] * e < -(det._half_band * dr)
-    event |= (dr > 0.0) & (crossed | (abs_e > det.runaway * dr))
-    return _Look(y, yhat, sp, yp_raw, yp, yhatp, k_new, follow, y_bar, abs_e, event)
+    runaway = abs_e > det.runaway * dr
+    watch = (dr > 0.0) & (crossed | runaway)
+    amp = a["e_amp"]
+    counted = (a["halves"] >= 1) & np.isfinite(a["amp_prev2"]) & (amp > det.diverge_min * dr)
+    undamped = amp >= det.diverge_ratio * a["amp_prev2"]
+    grow = np.where(counted, np.where(undamped, a["grow_count"] + 1, 0), a["grow_count"])
+    unsent = ~a["diverge_sent"]
+    event |= watch & unsent & (runaway | (crossed & (grow >= 2)))
+    return _Look(y, yhat, sp, yp_raw, yp, yhatp, k_new, follow, y_bar, abs_e, event, watch, crossed, grow)
 
 
 def _search_event(
@@ -211,12 +223,30 @@ def _quiet(det: PeakDetector, st: PeakBatch, look: _Look, rows: Rows) -> dict[st
         over = a["overshoot"][rows]
         a["overshoot"][rows] = np.where(act, np.maximum(over, e_rel), over)
         a["iae"][rows] = np.where(act, a["iae"][rows] + np.abs(err) * det.ts_s / dr, a["iae"][rows])
-    abs_e = look.abs_e[rows]
-    a["e_amp"][rows] = np.where((dr > 0.0) & (abs_e > a["e_amp"][rows]), abs_e, a["e_amp"][rows])
+    _envelope(a, look, rows)
     out: dict[str, Any] = {"yp": vp, "yhatp": vhp, **_PULSES_OFF}
     for port, field_ in _STATE_OUTPUTS:
         out[port] = a[field_][rows].copy()
     return out
+
+
+def _envelope(a: dict[str, np.ndarray], look: _Look, rows: Rows) -> None:
+    """The error envelope of the scans without an event: a half-cycle's end moves the amplitudes
+    along, as ``DivergenceWatch.watch`` does; otherwise the running extreme grows."""
+    abs_e = look.abs_e[rows]
+    amp = a["e_amp"][rows]
+    watch = look.watch[rows]
+    turn = watch & look.crossed[rows]
+    halves = a["halves"][rows]
+    shift = turn & (halves >= 1)
+    a["amp_prev2"][rows] = np.where(shift, a["amp_prev"][rows], a["amp_prev2"][rows])
+    a["amp_prev"][rows] = np.where(shift, amp, a["amp_prev"][rows])
+    a["grow_count"][rows] = np.where(turn, look.grow[rows], a["grow_count"][rows])
+    a["e_sign"][rows] = np.where(turn, -a["e_sign"][rows], a["e_sign"][rows])
+    a["halves"][rows] = np.where(turn, halves + 1, halves)
+    # Beyond the runaway bound without a crossing (the pulse was sent already): the extreme grows.
+    grows = np.where(watch, ~turn, a["dr"][rows] > 0.0) & (abs_e > amp)
+    a["e_amp"][rows] = np.where(turn | grows, abs_e, amp)
 
 
 _PULSES_OFF = {
