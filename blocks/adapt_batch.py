@@ -107,22 +107,15 @@ class AdaptBatch:
         size = len(batch.states)
         enable = mask(inputs["adapt_enable"], size)
         state = batch.adapt_state
-        quiet = ~(
-            mask(inputs["reset"], size)
-            | mask(inputs["rearm"], size)
-            | mask(inputs["freeze"], size)
-            | mask(inputs["sp_change"], size)
-            | mask(inputs["done"], size)
-            | mask(inputs["diverging"], size)
-            | mask(inputs["onsets"], size)
-            | mask(inputs["first_peak"], size)
-            | mask(inputs["second_peak"], size)
-            | ~mask(inputs["in_auto"], size)
-            | mask(inputs["limited"], size)
-            | mask((np.asarray(inputs["pv_status"]) & _BAD_BIT) != 0, size)
-            | batch.busy & mask(np.asarray(inputs["overshoot"]) > self._limit, size)
-            | batch.busy & ~batch.watch_overshoot
-        )
+        # Anything that makes the scalar step do more than record (see the module docstring).
+        busy = batch.busy & ~batch.watch_overshoot
+        for name in ("reset", "rearm", "freeze", "sp_change", "done", "diverging", "onsets", "first_peak",
+                     "second_peak", "limited"):  # fmt: skip
+            busy = busy | inputs[name]
+        busy = busy | np.logical_not(inputs["in_auto"])
+        busy = busy | ((np.asarray(inputs["pv_status"]) & _BAD_BIT) != 0)
+        busy = busy | (batch.busy & (np.asarray(inputs["overshoot"]) > self._limit))
+        quiet = ~mask(busy, size)
         # Disabled and staying so: nothing at all; enabled: the record, unless it is the first scan
         # since being enabled (DISABLED → IDLE is a state change).
         quiet &= np.where(enable, state != DISABLED, state == DISABLED)

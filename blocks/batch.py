@@ -76,6 +76,7 @@ class Stacked:
         object.__setattr__(self, "_cls", cls)
         object.__setattr__(self, "_names", names)
         object.__setattr__(self, "_arrays", arrays)
+        object.__setattr__(self, "_sliding", {})
         object.__setattr__(self, "size", len(states))
 
     def __getattr__(self, name: str) -> Any:
@@ -91,6 +92,35 @@ class Stacked:
 
     def __deepcopy__(self, memo: dict[int, Any]) -> Stacked:
         return Stacked(self.cases())
+
+    def make_sliding(self, name: str, room: int) -> None:
+        """Let the 2-D field ``name`` shift by :meth:`slide`: a window over a buffer ``room``
+        columns wider, moved instead of copied (a copy once every ``room`` slides)."""
+        a = self._arrays[name]
+        buf = np.empty((a.shape[0], a.shape[1] + room))
+        buf[:, : a.shape[1]] = a
+        self._sliding[name] = [buf, 0]
+        self._arrays[name] = buf[:, : a.shape[1]]
+
+    def add_scratch(self, shape: tuple[int, ...]) -> None:
+        """``scratch``: a work array of ``shape`` for the batched step (a fresh array of a few MB
+        each scan would cost its page faults every time)."""
+        object.__setattr__(self, "scratch", np.empty(shape))
+
+    def slide(self, name: str) -> np.ndarray:
+        """Every row of ``name`` shifted left by one, its last value held (``F[:-1] = F[1:]``);
+        the field's new view."""
+        buf, start = self._sliding[name]
+        width = self._arrays[name].shape[1]
+        if start + width == buf.shape[1]:
+            buf[:, :width] = buf[:, start : start + width]
+            start = 0
+        start += 1
+        view: np.ndarray = buf[:, start : start + width]
+        view[:, -1] = view[:, -2]
+        self._sliding[name][1] = start
+        self._arrays[name] = view
+        return view
 
     def row(self, i: int) -> Any:
         """Case ``i``'s state: plain values, and views into the stack for array fields."""
@@ -134,7 +164,11 @@ def take(inputs: Inputs, rows: Rows) -> Inputs:
 
 def mask(value: Any, size: int) -> np.ndarray:
     """A condition over the cases as a ``(B,)`` boolean array (a plain bool applies to every case)."""
-    return np.broadcast_to(np.asarray(value, dtype=bool), (size,))
+    if isinstance(value, np.ndarray):
+        if value.dtype == np.bool_ and value.shape == (size,):
+            return value
+        return np.broadcast_to(value.astype(bool, copy=False), (size,))
+    return np.full(size, bool(value))
 
 
 def split(

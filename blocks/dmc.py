@@ -268,6 +268,12 @@ class Dmc(StackedBatch):
 
     # --- a batch of cases (blocks.batch) ---------------------------------------------------------
 
+    def batch_state(self, states: Sequence[DmcState]) -> Stacked:
+        st = Stacked(states)
+        st.make_sliding("free", 256)
+        st.add_scratch(st.free.shape)
+        return st
+
     def step_batch(self, state: Stacked, inputs: Inputs) -> tuple[Outputs, Stacked]:
         """:meth:`step` for every case: AUTO with no limit in force as arrays, the rest case by case."""
         pv = inputs["pv"]
@@ -292,13 +298,18 @@ class Dmc(StackedBatch):
             u_prev = state.out[rows]
             yhat = free[:, 0].copy()
             bias = ins["pv"] - yhat
-            # Row by row, not one matrix product: BLAS rounds a row's dot product differently with
-            # its neighbours, and a case must not depend on the batch it ran in.
-            k1_f = np.multiply(free[:, 1 : self.p + 1], self._k1).sum(axis=1)
+            # einsum, not a matrix product: BLAS rounds a row's dot product differently with its
+            # neighbours, and a case must not depend on the batch it ran in; einsum's loop sums
+            # each row on its own (and three times faster than a product and a row sum).
+            k1_f = np.einsum("ij,j->i", free[:, 1 : self.p + 1], self._k1, optimize=False)
             u = u_prev + self._k1_sum * (ins["sp"] - bias) - k1_f
-            free[:, :-1] = free[:, 1:]
-            free += self._s_ext * (u - u_prev)[:, None]
-            if rows is not ALL:
+            if rows is ALL:
+                # Every case shifts: the window slides instead (the others shift in their step).
+                free = state.slide("free")
+                free += np.multiply(self._s_ext, (u - u_prev)[:, None], out=state.scratch)
+            else:
+                free[:, :-1] = free[:, 1:]
+                free += self._s_ext * (u - u_prev)[:, None]
                 state.free[rows] = free
             state.out[rows] = u
             state.man_target[rows] = u

@@ -254,10 +254,10 @@ def _lockstep(
         po = outputs[pi]
         ev = po["events"]
         if np.any(ev):
-            for i in np.flatnonzero(np.broadcast_to(ev, (size,))).tolist():
-                event_scans[i].append(
-                    (k, {p: np.broadcast_to(po[p], (size,))[i].item() for p in _EVENT_PORTS})
-                )
+            hit = np.flatnonzero(np.broadcast_to(ev, (size,)))
+            values = [np.broadcast_to(po[p], (size,))[hit].tolist() for p in _EVENT_PORTS]
+            for j, i in enumerate(hit.tolist()):
+                event_scans[i].append((k, {p: v[j] for p, v in zip(_EVENT_PORTS, values, strict=True)}))
         qp_solves += outputs[di]["qp_used"]
     columns = {
         col: np.stack([np.broadcast_to(v, (size,)) for v in r]).astype(np.float64) for col, r in rows.items()
