@@ -5,11 +5,11 @@ map's throughput against the goal.
   a free loopback port: spawn to its ``plant_ready`` event (imports included), three times. The
   baseline in the same run is the same process with one unit: what the imports and the server's
   own start cost before any unit.
-- **Map throughput.** :func:`runtime.studies.robustness.run_map` on sim_a over an 8 × 8 grid of
-  gain and τ factors from 0.5 to 2 (64 cases, two 1500-sample runs each), serially and on every
-  local core: case-samples per second against the goal of 1000 cases × 1500 samples in 5 s
-  (300k/s). The per-case loop is the shipped implementation: this is the baseline the batched
-  blocks are to be measured against.
+- **Map throughput.** :func:`runtime.studies.robustness.run_map` on sim_a: the baseline is the
+  per-case loop (``batched=False``) over an 8 × 8 grid of gain and τ factors from 0.5 to 2 (64
+  cases, two 1500-sample runs each), serially and on every local core; then the batched map over
+  the same 64 cases and over the goal's 1000 (a 40 × 25 grid), on every core: case-samples per
+  second against 1000 cases × 1500 samples in 5 s (300k/s), and the ratio to the per-case loop.
 """
 
 from __future__ import annotations
@@ -36,6 +36,10 @@ MAP_GOAL = 300_000.0  # case-samples per second: 1000 × 1500 in 5 s
 # 64 cases: enough chunks (of eight) for every core to be kept busy past the pool's start.
 _FACTORS = tuple(round(0.5 * 4.0 ** (i / 7), 4) for i in range(8))
 MAP_GRID = Grid(gain=_FACTORS, tau=_FACTORS)
+MAP_1000 = Grid(
+    gain=tuple(round(0.5 * 4.0 ** (i / 39), 4) for i in range(40)),
+    tau=tuple(round(0.5 * 4.0 ** (i / 24), 4) for i in range(25)),
+)
 
 
 def _plant_config(tmp: Path, units: int) -> Path:
@@ -78,19 +82,27 @@ def run() -> Section:
 
     cfg = load_scenario(PAPER_DIR / "sim_a.yaml")
     samples = round(cfg.duration_s / cfg.scan_period_s)
-    cases = len(MAP_GRID.cases())
     rates = {}
-    for label, workers in (("serial", 1), ("every core", None)):
+    for label, grid, workers, batched in (
+        ("per case, serial", MAP_GRID, 1, False),
+        ("per case, every core", MAP_GRID, None, False),
+        ("batched, every core", MAP_GRID, None, True),
+        ("batched, every core", MAP_1000, None, True),
+    ):
+        cases = len(grid.cases())
         t0 = time.perf_counter()
-        run_map(cfg, PAPER_DIR, MAP_GRID, workers=workers)
+        run_map(cfg, PAPER_DIR, grid, workers=workers, batched=batched)
         dt = time.perf_counter() - t0
-        rates[label] = cases * samples / dt
+        rates[label, cases] = cases * samples / dt
         sec.add(
-            f"map, {cases} cases × {samples} samples, {label}: {dt:.2f} s, {rates[label]:,.0f} case-samples/s"
+            f"map, {cases} cases × {samples} samples, {label}: {dt:.2f} s,"
+            f" {rates[label, cases]:,.0f} case-samples/s"
         )
-    best = max(rates.values())
+    per_case = rates["per case, every core", len(MAP_GRID.cases())]
+    best = rates["batched, every core", len(MAP_1000.cases())]
     sec.add(
-        f"1000 cases at that rate: {1000 * samples / best:.0f} s (goal 5 s: ×{MAP_GOAL / best:.0f} to go)"
+        f"batched / per case on every core: ×{best / per_case:.1f}; 1000 cases take"
+        f" {1000 * samples / best:.1f} s (goal 5 s: ×{MAP_GOAL / best:.1f} to go)"
     )
     sec.goals.append(
         Goal("map throughput, case-samples/s (inverse: s per 1M)", 1e6 / best, 1e6 / MAP_GOAL, "s")
