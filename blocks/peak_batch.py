@@ -37,7 +37,11 @@ _SKIP = {"y_hist", "yhat_hist", "ty", "tyhat"}
 
 class PeakBatch:
     """Every case's detector state as arrays: one per scalar field, one per field of each search
-    (``ty_phase``, ``tyhat_cand``, …), and the two histories with their common length."""
+    (``ty_phase``, ``tyhat_cand``, …), and the two histories with their common length.
+
+    The arrays of one type are the rows of one table, ``(fields, B)``, so that a case's state goes
+    out (:meth:`row`) and back (:meth:`put`) as one column per type, not one item per field.
+    """
 
     def __init__(self, states: Sequence[PeakDetectorState], history: int) -> None:
         if not states:
@@ -46,11 +50,24 @@ class PeakBatch:
         self.history = history
         first = states[0]
         self.cls = type(first)
-        self.scalars = tuple(f.name for f in fields(first) if f.name not in _SKIP)
-        self.a: dict[str, np.ndarray] = {n: np.array([getattr(s, n) for s in states]) for n in self.scalars}
+        scalars = [f.name for f in fields(first) if f.name not in _SKIP]
+        values: dict[str, list[Any]] = {n: [getattr(s, n) for s in states] for n in scalars}
         for t in ("ty", "tyhat"):
             for n in _TRACK:
-                self.a[f"{t}_{n}"] = np.array([getattr(getattr(s, t), n) for s in states])
+                values[f"{t}_{n}"] = [getattr(getattr(s, t), n) for s in states]
+        # Grouped by the type of the first case's value: float, int or bool.
+        self._groups: list[tuple[tuple[str, ...], np.ndarray]] = []
+        self.a: dict[str, np.ndarray] = {}
+        for kind in (float, int, bool):
+            names = tuple(n for n, v in values.items() if type(v[0]) is kind)
+            table = np.array([values[n] for n in names], dtype=kind).reshape(len(names), self.size)
+            self._groups.append((names, table))
+            self.a.update(zip(names, table, strict=True))
+        # Where put reads each array's value: the state itself ("") or one of its searches.
+        self._owner = {n: "" for n in scalars} | {f"{t}_{n}": t for t in ("ty", "tyhat") for n in _TRACK}
+        self._attr = {n: n for n in scalars} | {f"{t}_{n}": n for t in ("ty", "tyhat") for n in _TRACK}
+        if len(self.a) != len(values):
+            raise TypeError(f"{self.cls.__name__}: a field that is not a float, an int or a bool")
         self.y_hist = np.zeros((self.size, history))
         self.yhat_hist = np.zeros((self.size, history))
         self.hist_len = np.zeros(self.size, dtype=np.int64)
@@ -66,23 +83,22 @@ class PeakBatch:
 
     def row(self, i: int) -> PeakDetectorState:
         """Case ``i``'s scalar state (a new object; :meth:`put` stores it back)."""
+        kw: dict[str, Any] = {}
+        for names, table in self._groups:
+            kw.update(zip(names, table[:, i].tolist(), strict=True))
+        for t in ("ty", "tyhat"):
+            kw[t] = PeakTrack(**{n: kw.pop(f"{t}_{n}") for n in _TRACK})
         n = int(self.hist_len[i])
         h = self.history
-        kw: dict[str, Any] = {name: self.a[name][i].item() for name in self.scalars}
         kw["y_hist"] = deque(self.y_hist[i, h - n :].tolist(), maxlen=h)
         kw["yhat_hist"] = deque(self.yhat_hist[i, h - n :].tolist(), maxlen=h)
-        for t in ("ty", "tyhat"):
-            kw[t] = PeakTrack(**{n_: self.a[f"{t}_{n_}"][i].item() for n_ in _TRACK})
         state: PeakDetectorState = self.cls(**kw)
         return state
 
     def put(self, i: int, s: PeakDetectorState) -> None:
-        for name in self.scalars:
-            self.a[name][i] = getattr(s, name)
-        for t in ("ty", "tyhat"):
-            track = getattr(s, t)
-            for n in _TRACK:
-                self.a[f"{t}_{n}"][i] = getattr(track, n)
+        tracks = {"": s, "ty": s.ty, "tyhat": s.tyhat}
+        for names, table in self._groups:
+            table[:, i] = [getattr(tracks[self._owner[n]], self._attr[n]) for n in names]
         self._put_history(i, s)
 
 
