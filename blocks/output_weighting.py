@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -85,6 +85,19 @@ def _inverse(up: float, u_ref: float, up_ref: float, a: float, b: float) -> floa
     if b == 1.0:
         return u_ref + w / a
     return u_ref + math.copysign(abs(w) ** (1.0 / b), w) / a
+
+
+def _linear_map(u: Any, up: Any, inv_a: Any, hi: Any, lo: Any, r_up: Any, r_dn: Any, cmd: Any) -> Outputs:
+    """The outputs for b = 1, where the map is linear: u-space limits are u + (limit − u_p)/a,
+    rates R/a (floats in the scalar step, arrays over the cases in the batched one)."""
+    return {
+        "up": up,
+        "u_hi_lim": u + (hi - up) * inv_a,
+        "u_lo_lim": u + (lo - up) * inv_a,
+        "u_rate_up": r_up * inv_a,
+        "u_rate_dn": r_dn * inv_a,
+        "u_man": u + (cmd - up) * inv_a,
+    }
 
 
 class OutputWeighting(StackedBatch):
@@ -163,16 +176,8 @@ class OutputWeighting(StackedBatch):
         r_dn = float(inputs["out_rate_dn"])
         cmd = float(inputs["out_man"])
         if b == 1.0:
-            # The map is linear: u-space limits are u + (limit − u_p)/a, rates R/a.
-            inv_a = 1.0 / a
-            outputs: Outputs = {
-                "up": up,
-                "u_hi_lim": u + (float(inputs["out_hi_lim"]) - up) * inv_a,
-                "u_lo_lim": u + (float(inputs["out_lo_lim"]) - up) * inv_a,
-                "u_rate_up": r_up * inv_a,
-                "u_rate_dn": r_dn * inv_a,
-                "u_man": u + (cmd - up) * inv_a,
-            }
+            hi, lo = float(inputs["out_hi_lim"]), float(inputs["out_lo_lim"])
+            outputs: Outputs = _linear_map(u, up, 1.0 / a, hi, lo, r_up, r_dn, cmd)
             return outputs, self._keep(state, u, up, u_ref, up_ref, tracking)
         u_hi = _inverse(float(inputs["out_hi_lim"]), u_ref, up_ref, a, b)
         u_lo = _inverse(float(inputs["out_lo_lim"]), u_ref, up_ref, a, b)
@@ -206,19 +211,12 @@ class OutputWeighting(StackedBatch):
             u = ins["u"]
             up = up_ref + a * (u - u_ref)
             tracking = np.logical_not(ins["in_auto"])
-            inv_a = 1.0 / a
             state.u_last[rows] = u
             state.up_last[rows] = up
             state.u_ref[rows] = np.where(tracking, u, u_ref)
             state.up_ref[rows] = np.where(tracking, up, up_ref)
             state.tracking[rows] = tracking
-            return {
-                "up": up,
-                "u_hi_lim": u + (ins["out_hi_lim"] - up) * inv_a,
-                "u_lo_lim": u + (ins["out_lo_lim"] - up) * inv_a,
-                "u_rate_up": ins["out_rate_up"] * inv_a,
-                "u_rate_dn": ins["out_rate_dn"] * inv_a,
-                "u_man": u + (ins["out_man"] - up) * inv_a,
-            }
+            limits = (ins["out_hi_lim"], ins["out_lo_lim"], ins["out_rate_up"], ins["out_rate_dn"])
+            return _linear_map(u, up, 1.0 / a, *limits, ins["out_man"])
 
         return self.step_rows(state, inputs, common, vector)
