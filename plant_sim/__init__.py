@@ -7,6 +7,8 @@
   code, and without scipy).
 - :mod:`plant_sim.simulator`: :class:`PlantSimulator`, the field device: noise, disturbances, input
   nonlinearity, bad-write handling and snapshot/restore.
+- :mod:`plant_sim.batch`: :class:`~plant_sim.batch.BatchSimulator`, many simulators stepped in lockstep
+  on numpy arrays, each case to the bit as its own simulator (import it from there).
 """
 
 from plant_sim.discrete import DiscretePlant, PlantState, split_dead_time

@@ -50,8 +50,14 @@ class StepDisturbance:
 
     def value_at(self, time_s: float) -> float:
         """The disturbance at ``time_s``: 0 before the step, ``magnitude`` from it on."""
-        active = time_s >= self.t_s - _TIME_RTOL * max(1.0, abs(self.t_s))
-        return self.magnitude if active else 0.0
+        return self.magnitude if time_s >= self._onset_s() else 0.0
+
+    def values_at(self, times_s: np.ndarray) -> np.ndarray:
+        """:meth:`value_at` at each of ``times_s``, to the bit (the batch simulator relies on it)."""
+        return np.where(times_s >= self._onset_s(), self.magnitude, 0.0)
+
+    def _onset_s(self) -> float:
+        return self.t_s - _TIME_RTOL * max(1.0, abs(self.t_s))
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,6 +91,11 @@ class RampDisturbance:
             return 0.0
         end = time_s if self.t_end_s is None else min(time_s, self.t_end_s)
         return self.slope_per_s * (end - self.t_s)
+
+    def values_at(self, times_s: np.ndarray) -> np.ndarray:
+        """:meth:`value_at` at each of ``times_s``, by the same operations, so to the bit."""
+        end = times_s if self.t_end_s is None else np.minimum(times_s, self.t_end_s)
+        return np.where(times_s <= self.t_s, 0.0, self.slope_per_s * (end - self.t_s))
 
 
 Disturbance = StepDisturbance | RampDisturbance
@@ -123,6 +134,16 @@ class PiecewiseLinear:
             "_segments",
             tuple((x0, y0, (y1 - y0) / (x1 - x0)) for (x0, y0), (x1, y1) in itertools.pairwise(points)),
         )
+
+    @property
+    def breakpoints(self) -> tuple[float, ...]:
+        """The interior ``u`` of the points: ``u`` lies on segment ``bisect.bisect_right(breakpoints, u)``."""
+        return self._xs
+
+    @property
+    def segments(self) -> tuple[tuple[float, float, float], ...]:
+        """``(u_i, f_i, slope_i)`` of each segment: on it, ``f(u) = f_i + slope_i * (u - u_i)``."""
+        return self._segments
 
     def __call__(self, u: float) -> float:
         """:math:`f(u)`."""
@@ -171,6 +192,28 @@ class NoiseStream:
             i = 0
         self._index = i + 1
         return self._std * self._block[i]
+
+    def draw_many(self, count: int) -> np.ndarray:
+        """The next ``count`` deviates at once: the values of ``count`` calls of :meth:`draw`, and the
+        stream left in the state they would leave it in.
+
+        One request of several blocks fills them exactly as one call a block does (the generator draws
+        the deviates one after the other either way), so only the last block is kept.
+        """
+        if count < 0:
+            raise ValueError(f"count must be >= 0, got {count!r}")
+        i = self._index
+        left = len(self._block) - i
+        if count <= left:
+            units = np.array(self._block[i : i + count], dtype=float)
+            self._index = i + count
+        else:
+            blocks = math.ceil((count - left) / _NOISE_BLOCK)
+            fresh = self._rng.standard_normal(blocks * _NOISE_BLOCK)
+            units = np.concatenate((np.array(self._block[i:], dtype=float), fresh[: count - left]))
+            self._block = tuple(fresh[-_NOISE_BLOCK:].tolist())
+            self._index = count - left - (blocks - 1) * _NOISE_BLOCK
+        return self._std * units
 
     def snapshot(self) -> NoiseState:
         return NoiseState(

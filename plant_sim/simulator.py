@@ -209,6 +209,16 @@ class PlantSimulator:
         return self._rejected
 
     @property
+    def disturbances(self) -> tuple[Disturbance, ...]:
+        """The configured output disturbances (the steps of :meth:`add_output_step` are state, not these)."""
+        return self._disturbances
+
+    @property
+    def input_nonlinearity(self) -> PiecewiseLinear | None:
+        """The static input nonlinearity :math:`f`; ``None`` is the identity."""
+        return self._nonlinearity
+
+    @property
     def measurement_noise_std(self) -> float:
         """Standard deviation of the measurement noise from the next sample on."""
         return 0.0 if self._meas is None else self._meas.std
