@@ -23,6 +23,7 @@ from blocks.peak_detector import EV_FIRST_PEAK, EV_ONSETS, EV_SECOND_PEAK, EV_SP
 from blocks.step_model import FloatArray
 from blocks.weight_updater import ROLLED_BACK
 from configs.schema import ScenarioConfig
+from plant_sim.batch import BatchSimulator
 from runtime.graph.batch import BatchExecutor
 from runtime.graph.executor import Command, Executor
 from runtime.graph.spec import compile_graph
@@ -191,10 +192,10 @@ def run_batch(cfgs: Sequence[ScenarioConfig], base_dir: Path, *, adapt: bool = T
     keep |= {(refs.signals["events"][0], p) for p in _EVENT_PORTS}
     keep.add((refs.signals["u"][0], "qp_used"))
     ex = BatchExecutor(compile_graph(graph.spec), len(cfgs), keep=keep)
-    plants = [c.plant.build(ts, loop.out_init, c.seed) for c in cfgs]
+    plant = BatchSimulator([c.plant.build(ts, loop.out_init, c.seed) for c in cfgs])
     n = round(cfg.duration_s / ts)
     schedule = {round(s.t_s / ts): refs.set("sp_target", s.sp) for s in cfg.setpoints}
-    run = _lockstep(ex, refs, plants, n, schedule)
+    run = _lockstep(ex, refs, plant, n, schedule)
     t: FloatArray = np.arange(n, dtype=np.float64) * ts
     finals = {key: np.broadcast_to(ex.output(*refs.signals[s]), (len(cfgs),)) for key, s in _FINAL.items()}
     results = []
@@ -225,7 +226,7 @@ class _Lockstep:
 
 
 def _lockstep(
-    ex: BatchExecutor, refs: LoopRefs, plants: Sequence[Any], n: int, schedule: dict[int, list[Command]]
+    ex: BatchExecutor, refs: LoopRefs, plant: BatchSimulator, n: int, schedule: dict[int, list[Command]]
 ) -> _Lockstep:
     size = ex.size
     recorded = [
@@ -243,11 +244,9 @@ def _lockstep(
     for k in range(n):
         for cmd in schedule.get(k, ()):
             ex.submit(cmd)
-        y = np.array([plant.measure() for plant in plants])
-        mv = np.broadcast_to(ex.scan({pv_ch: (y, good)})[mv_ch], (size,)).tolist()
-        for plant, u in zip(plants, mv, strict=True):
-            plant.apply(u)
-            plant.advance()
+        y = plant.measure()
+        plant.apply(np.broadcast_to(ex.scan({pv_ch: (y, good)})[mv_ch], (size,)))
+        plant.advance()
         pv_rows.append(y)
         for col, bi, p in recorded:
             rows[col].append(outputs[bi][p])
