@@ -124,7 +124,7 @@ class Stacked:
 
     def row(self, i: int) -> Any:
         """Case ``i``'s state: plain values, and views into the stack for array fields."""
-        kw = {n: (a[i] if a.ndim > 1 else a[i].item()) for n, a in self._arrays.items()}
+        kw = {n: (a[i] if a.ndim > 1 else a.item(i)) for n, a in self._arrays.items()}
         return self._cls(**kw)
 
     def put(self, i: int, state: Any) -> None:
@@ -152,7 +152,7 @@ class Stacked:
 
 def case_inputs(inputs: Inputs, i: int) -> dict[str, Any]:
     """Case ``i``'s inputs as the scalar step reads them (plain Python values)."""
-    return {k: (v[i].item() if isinstance(v, np.ndarray) else v) for k, v in inputs.items()}
+    return {k: (v.item(i) if isinstance(v, np.ndarray) else v) for k, v in inputs.items()}
 
 
 def take(inputs: Inputs, rows: Rows) -> Inputs:
@@ -185,7 +185,10 @@ def split(
     the common path — the usual scan, done in place).
     """
     if common.all():
-        return vector(ALL)
+        # A value the same for every case stays one plain value (a 0-d array would not index).
+        return {
+            k: (v.item() if isinstance(v, np.ndarray) and v.ndim == 0 else v) for k, v in vector(ALL).items()
+        }
     rare = np.flatnonzero(~common)
     outputs: dict[str, np.ndarray] = {p.name: np.empty(size, dtype=dtype_of(p)) for p in ports}
     if rare.size < size:

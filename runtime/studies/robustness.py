@@ -55,9 +55,10 @@ IMPROVED_IAE = 0.95
 CHUNK = 8
 """Cases per task run case by case: enough to amortise a task's overhead, few enough to balance
 the workers."""
-BATCH = 250
-"""Most cases per task run as one batch: a scan's array work grows with the batch while its
-Python overhead does not, and past a few hundred cases the arrays leave the cache."""
+BATCH = 500
+"""Most cases per task run as one batch. A scan's Python and numpy call overhead does not grow
+with the batch (the peak detector's vector path: 2.0 µs a case-sample at 250 cases, 0.66 at 1000,
+0.39 at 4000), while the trends it keeps do (90 MB a run at 500 cases)."""
 
 
 @dataclass(frozen=True)
@@ -284,11 +285,12 @@ def _run_dask(
 
 
 def _chunk_size(cases: int, workers: int, batched: bool) -> int:
-    """Cases per task: case by case, :data:`CHUNK`; as batches, two tasks per worker (so the last
-    one does not leave a core idle for long) of at most :data:`BATCH`."""
+    """Cases per task: case by case, :data:`CHUNK`; as batches, one task per worker of at most
+    :data:`BATCH` (a batch's cost per case falls as it grows, more than a second task per worker
+    would balance)."""
     if not batched:
         return CHUNK
-    return max(1, min(BATCH, math.ceil(cases / (2 * workers))))
+    return max(1, min(BATCH, math.ceil(cases / workers)))
 
 
 def qp_cases(rows: Sequence[dict[str, Any]]) -> int:

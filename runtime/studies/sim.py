@@ -284,14 +284,14 @@ def _events(
                     t = (change_k + po[f"{sig}{i}_k"]) * ts
                     events.append({"t_s": t, "kind": kind, "signal": sig, "value": float(po[f"{sig}{i}"])})
     updates: list[dict[str, float]] = []
-    a, b, n, state = trend["a"], trend["b"], trend["n"], trend["adapt_state"]
-    last = (1.0, 1.0, 0.0)
-    for k in range(len(a)):
-        cur = (float(a[k]), float(b[k]), float(n[k]))
-        if cur != last:
-            kind = "rollback" if state[k] == ROLLED_BACK else "update"
-            updates.append({"t_s": k * ts, "a": cur[0], "b": cur[1], "n": int(cur[2])})
-            events.append({"t_s": k * ts, "kind": kind, "signal": "", "value": cur[0]})
-            last = cur
+    weights = np.column_stack((trend["a"], trend["b"], trend["n"]))
+    before = np.vstack(((1.0, 1.0, 0.0), weights[:-1]))
+    state = trend["adapt_state"]
+    # A scan whose weights differ from the scan before (a NaN differs from everything).
+    for k in np.flatnonzero(np.any(weights != before, axis=1)).tolist():
+        a, b, n = weights[k].tolist()
+        kind = "rollback" if state[k] == ROLLED_BACK else "update"
+        updates.append({"t_s": k * ts, "a": a, "b": b, "n": int(n)})
+        events.append({"t_s": k * ts, "kind": kind, "signal": "", "value": a})
     events.sort(key=lambda e: e["t_s"])
     return events, updates
