@@ -25,10 +25,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from blocks.batch import ALL, Rows, case_inputs, mask, split
-from blocks.peak_search import PeakTrack
+from blocks.peak_events import EV_DONE, EV_FIRST_PEAK, EV_ONSETS, EV_SECOND_PEAK
+from blocks.peak_search import NONE, PeakTrack
 
 if TYPE_CHECKING:
     from blocks.peak_detector import PeakDetector, PeakDetectorState
+
 
 _BAD_BIT = 0x80000000
 _TRACK = tuple(f.name for f in fields(PeakTrack))
@@ -154,9 +156,7 @@ def _look(det: PeakDetector, st: PeakBatch, inputs: Any) -> _Look:
     yp = sgn * yp_raw
     yhatp = sgn * yhatp_raw
     follow = active & a["valid"]
-    event = ~y_ok | (st.hist_len != st.history) | sp_change | (active & (k_new + 1 >= det.window_n))
-    for t, v in (("ty", yp), ("tyhat", yhatp)):
-        event |= follow & _search_event(det, a, t, v, k_new)
+    event = ~y_ok | (st.hist_len != st.history) | sp_change
     # The error envelope, with this scan's mean (the history's last n samples: this one included).
     y_bar = _mean(st.y_hist, y, st.history, det.smooth_n)
     dr = a["dr"]
@@ -174,33 +174,6 @@ def _look(det: PeakDetector, st: PeakBatch, inputs: Any) -> _Look:
     unsent = ~a["diverge_sent"]
     event |= watch & unsent & (runaway | (crossed & (grow >= 2)))
     return _Look(y, yhat, sp, yp_raw, yp, yhatp, k_new, follow, y_bar, abs_e, event, watch, crossed, grow)
-
-
-def _search_event(
-    det: PeakDetector, a: dict[str, np.ndarray], t: str, v: np.ndarray, k: np.ndarray
-) -> np.ndarray:
-    """Where :class:`blocks.peak_search.PeakSearch` finds an onset, a first or a second peak at ``v``."""
-    phase = a[f"{t}_phase"]
-    cand = a[f"{t}_cand"]
-    peak1 = a[f"{t}_peak1"]
-    onset = (phase == 0) & (v > a["thr_onset"])
-    first = (
-        (phase == 1)
-        & ~(v > cand)
-        & (cand > a["thr_peak"])
-        & (v < cand - np.maximum(det.prominence * cand, a["prom"]))
-    )
-    prom2 = np.maximum(det.prominence * peak1, a["prom"])
-    second = (
-        (phase == 2)
-        & (k <= det._second_n)
-        & a[f"{t}_rising"]
-        & ~(v > cand)
-        & (v < cand - prom2)
-        & (cand > det.second_peak_min * peak1)
-    )
-    found: np.ndarray = onset | first | second
-    return found
 
 
 def _quiet(det: PeakDetector, st: PeakBatch, look: _Look, rows: Rows) -> dict[str, Any]:
@@ -229,8 +202,9 @@ def _quiet(det: PeakDetector, st: PeakBatch, look: _Look, rows: Rows) -> dict[st
     k = np.where(act, look.k_new[rows], a["k"][rows])
     a["k"][rows] = k
     fol = look.follow[rows]
-    for t, v in (("ty", vp), ("tyhat", vhp)):
-        _advance_track(det, a, t, v, k, fol, rows)
+    moved = _advance_track(det, a, "ty", vp, k, fol, rows)
+    moved |= _advance_track(det, a, "tyhat", vhp, k, fol, rows)
+    found = _both_found(a, moved, rows)
     # Overshoot and IAE inside the window.
     dr = a["dr"][rows]
     err = a["r"][rows] - look.y_bar[rows]
@@ -239,11 +213,45 @@ def _quiet(det: PeakDetector, st: PeakBatch, look: _Look, rows: Rows) -> dict[st
         over = a["overshoot"][rows]
         a["overshoot"][rows] = np.where(act, np.maximum(over, e_rel), over)
         a["iae"][rows] = np.where(act, a["iae"][rows] + np.abs(err) * det.ts_s / dr, a["iae"][rows])
+    # The end of the window.
+    end = act & (k + 1 >= det.window_n)
+    a["active"][rows] = act & ~end
+    found |= np.where(end, EV_DONE, 0)
     _envelope(a, look, rows)
-    out: dict[str, Any] = {"yp": vp, "yhatp": vhp, **_PULSES_OFF}
+    out: dict[str, Any] = {
+        "yp": vp,
+        "yhatp": vhp,
+        "sp_change": False,
+        "onsets": (found & EV_ONSETS) != 0,
+        "first_peak": (found & EV_FIRST_PEAK) != 0,
+        "second_peak": (found & EV_SECOND_PEAK) != 0,
+        "done": end,
+        "complete": end.copy(),
+        "diverging": False,
+        "events": found,
+    }
     for port, field_ in _STATE_OUTPUTS:
         out[port] = a[field_][rows].copy()
     return out
+
+
+def _both_found(a: dict[str, np.ndarray], moved: np.ndarray, rows: Rows) -> np.ndarray:
+    """``PeakDetector._both_found`` where a search moved: the events for what both searches now
+    know and was not announced yet."""
+    ty_onset, tyhat_onset = a["ty_onset"][rows], a["tyhat_onset"][rows]
+    onsets = moved & ~a["onsets_sent"][rows] & (ty_onset != NONE) & (tyhat_onset != NONE)
+    diff = tyhat_onset - ty_onset
+    # With noise, the onset of y′ is uncertain by a sample (PeakDetector._onset_difference).
+    diff = np.where((a["noise"][rows] > 0.0) & (np.abs(diff) <= 1), 0, diff)
+    a["n_detected"][rows] = np.where(onsets, diff, a["n_detected"][rows])
+    a["onsets_sent"][rows] |= onsets
+    ty_phase, tyhat_phase = a["ty_phase"][rows], a["tyhat_phase"][rows]
+    first = moved & ~a["first_sent"][rows] & (ty_phase >= 2) & (tyhat_phase >= 2)
+    a["first_sent"][rows] |= first
+    second = moved & ~a["second_sent"][rows] & (ty_phase >= 3) & (tyhat_phase >= 3)
+    a["second_sent"][rows] |= second
+    found: np.ndarray = np.where(onsets, EV_ONSETS, 0) | np.where(first, EV_FIRST_PEAK, 0)
+    return found | np.where(second, EV_SECOND_PEAK, 0)
 
 
 def _envelope(a: dict[str, np.ndarray], look: _Look, rows: Rows) -> None:
@@ -265,16 +273,6 @@ def _envelope(a: dict[str, np.ndarray], look: _Look, rows: Rows) -> None:
     a["e_amp"][rows] = np.where(turn | grows, abs_e, amp)
 
 
-_PULSES_OFF = {
-    "sp_change": False,
-    "onsets": False,
-    "first_peak": False,
-    "second_peak": False,
-    "done": False,
-    "complete": False,
-    "diverging": False,
-    "events": 0,
-}
 _STATE_OUTPUTS = (
     ("active", "active"),
     ("valid", "valid"),
@@ -315,23 +313,45 @@ def _advance_track(
     k: np.ndarray,
     fol: np.ndarray,
     rows: Rows,
-) -> None:
-    """:meth:`blocks.peak_search.PeakSearch.first` / ``second`` for scans without an event."""
+) -> np.ndarray:
+    """:meth:`blocks.peak_search.PeakSearch.first` / ``second`` for every case of ``rows`` that
+    follows a transient; where each returns True (it found an onset or a peak)."""
     phase = a[f"{t}_phase"][rows]
     cand = a[f"{t}_cand"][rows]
-    # Phase 1: a new running maximum.
+    cand_k = a[f"{t}_cand_k"][rows]
+    peak1 = a[f"{t}_peak1"][rows]
+    # Phase 0: the onset. Phase 1: a new running maximum, or the first peak confirmed.
+    onset = fol & (phase == 0) & (v > a["thr_onset"][rows])
     rise1 = fol & (phase == 1) & (v > cand)
-    # Phase 2, early enough for a second peak: the trough, a rise out of it, a new maximum, a ripple.
+    peak = (
+        fol
+        & (phase == 1)
+        & ~(v > cand)
+        & (cand > a["thr_peak"][rows])
+        & (v < cand - np.maximum(det.prominence * cand, a["prom"][rows]))
+    )
+    # Phase 2, early enough for a second peak: the trough, a rise out of it, a new maximum, the
+    # second peak confirmed or a ripple.
     early = fol & (phase == 2) & (k <= det._second_n)
     rising = a[f"{t}_rising"][rows]
     trough = a[f"{t}_trough"][rows]
-    prom2 = np.maximum(det.prominence * a[f"{t}_peak1"][rows], a["prom"][rows])
+    prom2 = np.maximum(det.prominence * peak1, a["prom"][rows])
     lower = early & ~rising & (v < trough)
     start = early & ~rising & ~(v < trough) & (v > trough + prom2)
     higher = early & rising & (v > cand)
-    ripple = early & rising & ~(v > cand) & (v < cand - prom2)
-    new_max = rise1 | start | higher
-    a[f"{t}_cand"][rows] = np.where(new_max, v, np.where(ripple, -math.inf, cand))
-    a[f"{t}_cand_k"][rows] = np.where(new_max, k, a[f"{t}_cand_k"][rows])
-    a[f"{t}_trough"][rows] = np.where(lower | ripple, v, trough)
-    a[f"{t}_rising"][rows] = (rising | start) & ~ripple
+    fall = early & rising & ~(v > cand) & (v < cand - prom2)
+    second = fall & (cand > det.second_peak_min * peak1)
+    ripple = fall & ~second
+    new_max = onset | rise1 | start | higher
+    a[f"{t}_phase"][rows] = np.where(onset, 1, np.where(peak, 2, np.where(second, 3, phase)))
+    a[f"{t}_onset"][rows] = np.where(onset, k, a[f"{t}_onset"][rows])
+    a[f"{t}_peak1"][rows] = np.where(peak, cand, peak1)
+    a[f"{t}_peak1_k"][rows] = np.where(peak, cand_k, a[f"{t}_peak1_k"][rows])
+    a[f"{t}_peak2"][rows] = np.where(second, cand, a[f"{t}_peak2"][rows])
+    a[f"{t}_peak2_k"][rows] = np.where(second, cand_k, a[f"{t}_peak2_k"][rows])
+    a[f"{t}_cand"][rows] = np.where(new_max, v, np.where(peak | ripple, -math.inf, cand))
+    a[f"{t}_cand_k"][rows] = np.where(new_max, k, cand_k)
+    a[f"{t}_trough"][rows] = np.where(lower | ripple | peak, v, trough)
+    a[f"{t}_rising"][rows] = ~peak & (rising | start) & ~ripple
+    moved: np.ndarray = onset | peak | second
+    return moved

@@ -77,13 +77,11 @@ from blocks.base import Inputs, Outputs, Port
 from blocks.divergence import DivergenceWatch
 from blocks.peak_batch import PeakBatch
 from blocks.peak_batch import step_batch as _step_batch
+from blocks.peak_events import EV_DIVERGING, EV_DONE, EV_FIRST_PEAK, EV_ONSETS, EV_SECOND_PEAK, EV_SP_CHANGE
 from blocks.peak_search import NONE as _NONE
 from blocks.peak_search import PeakSearch, PeakTrack
 
 _BAD_BIT = 0x80000000  # OPC UA severity Bad (blocks.status.is_bad, inlined on the hot path)
-
-EV_SP_CHANGE, EV_ONSETS, EV_FIRST_PEAK, EV_SECOND_PEAK, EV_DONE, EV_DIVERGING = 1, 2, 4, 8, 16, 32
-"""Bits of the ``events`` output: one integer tells a recorder whether anything happened."""
 
 
 @dataclass(slots=True)

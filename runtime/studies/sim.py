@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from blocks import status
-from blocks.peak_detector import EV_FIRST_PEAK, EV_ONSETS, EV_SECOND_PEAK, EV_SP_CHANGE
+from blocks.peak_events import EV_FIRST_PEAK, EV_ONSETS, EV_SECOND_PEAK, EV_SP_CHANGE
 from blocks.step_model import FloatArray
 from blocks.weight_updater import ROLLED_BACK
 from configs.schema import ScenarioConfig
