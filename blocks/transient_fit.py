@@ -116,7 +116,7 @@ def _vertex(xs: FloatArray, sse: FloatArray, j: NDArray[np.int_]) -> FloatArray:
     jm = np.clip(j, 1, ZOOM - 2)
     x0, x1, x2 = xs[rows, jm - 1], xs[rows, jm], xs[rows, jm + 1]
     f0, f1, f2 = sse[rows, jm - 1], sse[rows, jm], sse[rows, jm + 1]
-    curv = f0 - 2.0 * f1 + f2
+    curv = (f0 - 2.0 * f1 + f2)
     h = x1 - x0
     with np.errstate(divide="ignore", invalid="ignore"):
         v = x1 + 0.5 * h * (f0 - f2) / curv
