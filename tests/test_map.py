@@ -134,4 +134,5 @@ def test_the_command_writes_the_table_the_counts_and_the_heatmaps(tmp_path: Path
     assert len(lines) == 1 + 4 and lines[0].startswith("index,gain,tau,theta")
     doc = json.loads((tmp_path / "map.json").read_text())
     assert doc["counts"]["total"] == 4 and doc["grid"]["theta"] == [-2, 2]
+    assert doc["batched"] is True and doc["qp_cases"] == 0  # sim_c has no limits
     assert {p.name for p in tmp_path.glob("*.png")} == {"map_theta-2_lag0.png", "map_theta+2_lag0.png"}
