@@ -5,10 +5,10 @@ harmful update does its harm once before it is undone. This check runs *before* 
 applied, at the update point only (never on the common scan):
 
 1. **Record.** Every scan, the weight updater pushes the DMC output u, the PV y, the working
-   setpoint r and the plant output sent one scan earlier into :class:`TransientRecord` (ring
-   buffers of Python floats: four stores a scan).
+   setpoint r and the plant output sent one scan earlier into :class:`TransientRecord` (a ring
+   of rows of Python floats: one store a scan).
 2. **Identify.** A FOPDT is fitted to the plant output and the PV since the setpoint change
-   (:func:`blocks.transient_fit.fit_fopdt`).
+   (:class:`blocks.transient_fit.FopdtFitter`, made once per loop).
 3. **Replay.** The closed loop — this DMC (its step response and gain row), the AWO weighting,
    the dead-time shift, the OUT rate and position limits, and the identified plant — is simulated
    from the setpoint change with the weights that were in effect. If the replay does not
@@ -28,11 +28,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import chain
 
 import numpy as np
 
 from blocks.step_model import FloatArray, extended_step
-from blocks.transient_fit import TransientFit, fit_fopdt
+from blocks.transient_fit import FopdtFitter, TransientFit
 
 Weights = tuple[float, float, int]
 
@@ -62,26 +63,20 @@ class Verdict:
 
 
 class TransientRecord:
-    """The last ``size`` scans of u, y, r and the plant output, as ring buffers (state, in place)."""
+    """The last ``size`` scans of u, y, r and the plant output, as a ring of rows (state, in place)."""
 
-    __slots__ = ("count", "mv", "r", "size", "start", "u", "y")
+    __slots__ = ("count", "rows", "size", "start")
 
     def __init__(self, size: int) -> None:
         self.size = size
-        self.u = [0.0] * size
-        self.y = [0.0] * size
-        self.r = [0.0] * size
-        self.mv = [0.0] * size
+        # Row k: u, y, r of scan k and the plant output of scan k − 1 (one store a scan).
+        self.rows = [(0.0, 0.0, 0.0, 0.0)] * size
         self.count = 0
         self.start = 0
 
     def push(self, u: float, y: float, r: float, mv_prev: float) -> None:
         """This scan's u, y, r, and the plant output of the previous scan."""
-        i = self.count % self.size
-        self.u[i] = u
-        self.y[i] = y
-        self.r[i] = r
-        self.mv[i - 1] = mv_prev
+        self.rows[self.count % self.size] = (u, y, r, mv_prev)
         self.count += 1
 
     def mark_start(self) -> None:
@@ -99,19 +94,22 @@ class TransientRecord:
         pre = min(pre, self.size - n)
         if n < 2 or pre < 1 or self.start < 1:
             return None
-        size = self.size
-
-        def take(buf: list[float], first: int, last: int) -> FloatArray:
-            return np.array([buf[j % size] for j in range(first, last)], dtype=float)
-
         s, e = self.start, count
         known = min(pre, s)
-        mv = take(self.mv, s - known, e - 1)
+        # Rows s − known + 1 … e − 1: mv of scans s − known … e − 2, and u, y, r from scan s on; one
+        # slice of the ring, or two where it wraps.
+        first = s - known + 1
+        i = first % self.size
+        j = i + e - first
+        rows = self.rows[i:j] if j <= self.size else self.rows[i:] + self.rows[: j - self.size]
+        flat = np.fromiter(chain.from_iterable(rows), float, 4 * len(rows))
+        cols = flat.reshape(-1, 4).T.copy()
+        mv = cols[3]
         if known < pre:
             # A change soon after start: before the first scan the plant was at rest at the first
             # output, as the DMC itself assumes.
             mv = np.concatenate((np.full(pre - known, mv[0]), mv))
-        return take(self.u, s, e), take(self.y, s, e), take(self.r, s, e), mv, pre
+        return cols[0, known - 1 :], cols[1, known - 1 :], cols[2, known - 1 :], mv, pre
 
 
 class PredictiveCheck:
@@ -155,7 +153,11 @@ class PredictiveCheck:
         self.gain = float(gain)
         self.record_size = self.window + self.d_max + 2
         # A forecast is never longer than the record (judge: max(window, scans recorded)).
-        self._s_rev, self._g_rev = _kernels(self.s_ext, self.k1, self.p, self.record_size)
+        self._rev_kernels = _kernels(self.s_ext, self.k1, self.p, self.record_size)
+        # τ from one scan to four windows (beyond that, a ramp: see _identify); a record's mv is
+        # never longer than the record.
+        self.tau_hi = 4.0 * self.window
+        self._fitter = FopdtFitter(self.d_max, 1.0, self.tau_hi, self.record_size)
 
     def new_record(self) -> TransientRecord:
         return TransientRecord(self.record_size)
@@ -171,14 +173,14 @@ class PredictiveCheck:
         _, y, r, mv, pre = got
         if not (np.all(np.isfinite(y)) and np.all(np.isfinite(mv)) and np.all(np.isfinite(r))):
             return Verdict(UNPREDICTABLE)
-        tau_hi = 4.0 * self.window
-        fit = fit_fopdt(mv, y, pre, self.d_max, 1.0, tau_hi)
+        tau_hi = self.tau_hi
+        fit = self._fitter.fit(mv, y, pre)
         if fit is None or not math.isfinite(fit.k) or fit.k * float(self.s_ext[-1]) <= 0.0:
             return Verdict(UNPREDICTABLE)
         if fit.tau_s(1.0) > 0.9 * tau_hi:
             # A ramp so far: the gain and the time constant cannot be told apart yet.
             return Verdict(UNPREDICTABLE)
-        spread = float(np.ptp(y))
+        spread = float(y.max() - y.min())
         return Verdict(FOUND, fit, fit.rms / spread if spread > 0.0 else math.inf)
 
     def judge(
@@ -254,41 +256,47 @@ class PredictiveCheck:
         DMC (flat free response at 0), weighting, shift (gap fill as in the shifter), OUT limits,
         and the identified plant."""
         # From rest, the DMC's free response is a convolution of its past moves (see _kernels):
-        # ŷ(k) = Σ Δu_j·s[k−1−j] and K₁·F_k[1…p] = Σ Δu_j·g[k−1−j], two dot products a scan.
-        s_rev, g_rev = self._kernels(steps)
+        # ŷ(k) = Σ Δu_j·s[k−1−j] and K₁·F_k[1…p] = Σ Δu_j·g[k−1−j], one product a scan. The loop
+        # keeps to Python floats and local names: it is most of the check's time.
+        kernels = self._rev_kernels
+        size = kernels.shape[0]
+        dot = np.dot
         hist = np.zeros(steps)
         k1_sum = self.k1_sum
         hi, lo, rate_up, rate_dn = limits
-        phi, gain, d = fit.phi, fit.k, fit.d
+        rated = rate_up > 0.0 or rate_dn > 0.0
+        phi, d = fit.phi, fit.d
+        drive = (1.0 - phi) * fit.k
         pre = mv_pre.size
-        sent = [*(float(x) for x in mv_pre), *([0.0] * steps)]
+        sent = [*mv_pre.tolist(), *([0.0] * steps)]
+        last = sent[pre - 1]
+        refs = r_dev.tolist()
         a, b, n = before
+        linear = b == 1.0
         queue = [0.0] * n
         y = 0.0
         u = 0.0
-        out = np.empty(steps)
+        out = [0.0] * steps
         u_lo, u_hi = _inverse(lo, a, b), _inverse(hi, a, b)
         for k in range(steps):
             if k == switch:
                 a, b, n = after
+                linear = b == 1.0
                 u_lo, u_hi = _inverse(lo, a, b), _inverse(hi, a, b)
             out[k] = y
-            past = hist[:k]
-            yhat = float(past @ s_rev[steps - k :])
-            du = k1_sum * (float(r_dev[k]) - (y - yhat)) - float(past @ g_rev[steps - k :])
+            yhat, free = dot(hist[:k], kernels[size - k :]).tolist()
+            du = k1_sum * (refs[k] - (y - yhat)) - free
             # The DMC sees the OUT limits mapped into u-space (as the weighting maps them).
-            if rate_up > 0.0 or rate_dn > 0.0:
-                w_now = a * u if b == 1.0 else math.copysign(abs(a * u) ** b, u)
+            if rated:
+                w_now = a * u if linear else math.copysign(abs(a * u) ** b, u)
                 if rate_up > 0.0:
                     du = min(du, _inverse(w_now + rate_up, a, b) - u)
                 if rate_dn > 0.0:
                     du = max(du, _inverse(w_now - rate_dn, a, b) - u)
             u_new = min(max(u + du, u_lo), u_hi)
-            du = u_new - u
+            hist[k] = u_new - u
             u = u_new
-            hist[k] = du
-            queue.append(a * u if b == 1.0 else math.copysign(abs(a * u) ** b, u))
-            last = sent[pre + k - 1]
+            queue.append(a * u if linear else math.copysign(abs(a * u) ** b, u))
             x = last
             while len(queue) > n:
                 x = queue.pop(0)
@@ -297,13 +305,9 @@ class PredictiveCheck:
                 x = min(x, last + rate_up)
             if rate_dn > 0.0:
                 x = max(x, last - rate_dn)
-            sent[pre + k] = min(max(x, lo), hi)
-            y = phi * y + (1.0 - phi) * gain * sent[pre + k - d]
-        return out
-
-    def _kernels(self, steps: int) -> tuple[FloatArray, FloatArray]:
-        """The last ``steps`` of the reversed kernels made at construction (see :func:`_kernels`)."""
-        return self._s_rev[-steps:], self._g_rev[-steps:]
+            last = sent[pre + k] = min(max(x, lo), hi)
+            y = phi * y + drive * sent[pre + k - d]
+        return np.array(out)
 
     @staticmethod
     def _metrics(y: FloatArray, r_dev: FloatArray, span: float) -> Forecast:
@@ -314,15 +318,16 @@ class PredictiveCheck:
         return Forecast(overshoot, iae)
 
 
-def _kernels(s_ext: FloatArray, k1: FloatArray, p: int, steps: int) -> tuple[FloatArray, FloatArray]:
+def _kernels(s_ext: FloatArray, k1: FloatArray, p: int, steps: int) -> FloatArray:
     """s_c[m] = s[min(m, N)] and g[m] = Σᵢ K₁[i−1]·s[min(i + m, N)] (i = 1…p), m = 0…steps−1,
-    reversed: the free response from rest, F_k[i] = Σ_{j<k} Δu_j·s[min(i + k − 1 − j, N)]
-    (induction on F_{k+1}[i] = F_k[i+1] + s_{i}·Δu_k), read at i = 0 and through K₁."""
+    reversed, as the two columns of one array: the free response from rest,
+    F_k[i] = Σ_{j<k} Δu_j·s[min(i + k − 1 − j, N)] (induction on F_{k+1}[i] = F_k[i+1] + s_{i}·Δu_k),
+    read at i = 0 and through K₁."""
     last = s_ext.size - 1
     m = np.arange(steps)
     s_c = s_ext[np.minimum(m, last)]
     g = s_ext[np.minimum(np.arange(1, p + 1)[None, :] + m[:, None], last)] @ k1
-    return s_c[::-1].copy(), g[::-1].copy()
+    return np.ascontiguousarray(np.stack((s_c[::-1], g[::-1]), axis=1))
 
 
 def _inverse(w: float, a: float, b: float) -> float:

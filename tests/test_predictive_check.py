@@ -129,6 +129,36 @@ def test_a_structural_candidate_is_forecast_worse_and_declined() -> None:
     assert v.candidate.overshoot > v.current.overshoot + 0.2
 
 
+def test_the_record_reads_back_what_was_pushed_across_the_wrap() -> None:
+    """since_start against the scans pushed, for every start, length and pre of a small ring: u, y,
+    r from the change, mv from pre scans before it to the scan before now, pre cut to the ring."""
+    size = 7
+    for total in range(2, 3 * size):
+        for start in range(total):
+            rec = TransientRecord(size)
+            for k in range(total):
+                rec.push(10.0 + k, 20.0 + k, 30.0 + k, k - 1.0)  # mv of scan k − 1
+                if k == start:
+                    rec.mark_start()
+            for pre in range(1, 5):
+                for drop in (False, True):
+                    got = rec.since_start(pre, drop)
+                    end = total - int(drop)
+                    cut = min(pre, size - (end - start))
+                    if end - start < 2 or cut < 1 or start < 1:
+                        assert got is None
+                        continue
+                    assert got is not None
+                    u, y, r, mv, got_pre = got
+                    assert got_pre == cut
+                    scans = np.arange(start, end)
+                    np.testing.assert_array_equal(u, 10.0 + scans)
+                    np.testing.assert_array_equal(y, 20.0 + scans)
+                    np.testing.assert_array_equal(r, 30.0 + scans)
+                    before = np.arange(start - cut, end - 1, dtype=float)
+                    np.testing.assert_array_equal(mv, np.maximum(before, 0.0))  # at rest before scan 0
+
+
 def test_a_record_too_short_is_unpredictable() -> None:
     check, rec = _check_and_record("gain_over", adapt=False, step=0, scans=1)
     assert check.judge(rec, (1.0, 1.0, 0), (1.6, 1.0, 0), online=True, limits=NO_LIMITS).kind == UNPREDICTABLE
