@@ -15,8 +15,9 @@ rounding), so the two compute the same thing.
 AWO-DMC is timed twice in the same run: as shipped, and without the predictive check (the update
 gate's consistency test only, no confirmation: the gate as it was before the check). The check runs
 at update points only; its own time — every :meth:`PredictiveCheck.judge` and ``identify`` call in
-one run, timed around the call — is reported separately, and the per-scan cost is given with that
-time taken out, so a per-scan cost the check added would show.
+one run, timed around the call, and within it the FOPDT fits and the closed-loop simulations — is
+reported separately, and the per-scan cost is given with that time taken out, so a per-scan cost
+the check added would show.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ import numpy as np
 from bench.timing import Goal, Section, ms, time_calls
 from blocks.predictive_check import PredictiveCheck
 from blocks.step_model import FloatArray
+from blocks.transient_fit import FopdtFitter
 from configs.load import load_scenario
 from configs.schema import ScenarioConfig
 from plant_sim import PlantSimulator
@@ -148,44 +150,53 @@ def without_check(cfg: ScenarioConfig) -> ScenarioConfig:
 
 
 @contextmanager
-def timed_check() -> Iterator[list[int]]:
-    """Every PredictiveCheck.judge / identify call's duration (ns) while inside, outermost only."""
-    spent: list[int] = []
+def timed_check() -> Iterator[dict[str, list[int]]]:
+    """Durations (ns) while inside: every PredictiveCheck.judge / identify call, outermost only
+    ("check"), and within them every fit ("fit") and closed-loop simulation ("simulate")."""
+    spent: dict[str, list[int]] = {"check": [], "fit": [], "simulate": []}
     depth = [0]
-    originals = {name: getattr(PredictiveCheck, name) for name in ("judge", "identify")}
+    methods = {
+        "judge": (PredictiveCheck, "check"),
+        "identify": (PredictiveCheck, "check"),
+        "_simulate": (PredictiveCheck, "simulate"),
+        "fit": (FopdtFitter, "fit"),
+    }
+    originals = {name: getattr(owner, name) for name, (owner, _) in methods.items()}
 
-    def wrap(fn: Callable[..., object]) -> Callable[..., object]:
+    def wrap(fn: Callable[..., object], key: str) -> Callable[..., object]:
+        outer = key == "check"
+
         def timed(*args: object, **kwargs: object) -> object:
-            depth[0] += 1
+            depth[0] += outer
             t0 = time.perf_counter_ns()
             try:
                 return fn(*args, **kwargs)
             finally:
-                depth[0] -= 1
-                if depth[0] == 0:
-                    spent.append(time.perf_counter_ns() - t0)
+                depth[0] -= outer
+                if not outer or depth[0] == 0:
+                    spent[key].append(time.perf_counter_ns() - t0)
 
         return timed
 
-    for name, fn in originals.items():
-        setattr(PredictiveCheck, name, wrap(fn))
+    for name, (owner, key) in methods.items():
+        setattr(owner, name, wrap(originals[name], key))
     try:
         yield spent
     finally:
-        for name, fn in originals.items():
-            setattr(PredictiveCheck, name, fn)
+        for name, (owner, _) in methods.items():
+            setattr(owner, name, originals[name])
 
 
-def check_cost(cfg: ScenarioConfig, base_dir: Path) -> tuple[int, float, float]:
-    """(calls, total ns, largest ns) of the predictive check in one AWO-DMC run, median of REPEAT."""
+def check_cost(cfg: ScenarioConfig, base_dir: Path) -> dict[str, list[int]]:
+    """The check's durations (as :func:`timed_check`) in one AWO-DMC run: the run of median
+    total check time of REPEAT."""
     runs = []
     for _ in range(REPEAT):
         with timed_check() as spent:
             run_scenario(cfg, base_dir, adapt=True)
         runs.append(spent)
-    runs.sort(key=sum)
-    mid = runs[len(runs) // 2]
-    return len(mid), float(sum(mid)), float(max(mid, default=0))
+    runs.sort(key=lambda spent: sum(spent["check"]))
+    return runs[len(runs) // 2]
 
 
 def run() -> Section:
@@ -216,10 +227,15 @@ def run() -> Section:
     whole_off = time_calls(partial(run_scenario, before, base_dir, adapt=True), REPEAT)
     build_off = time_calls(partial(construct, before, base_dir, adapt=True), REPEAT)
     sec.add(_row("AWO-DMC without the predictive check", n, whole_off.median, whole_off.min, base.median))
-    calls, spent, largest = check_cost(cfg, base_dir)
+    cost = check_cost(cfg, base_dir)
+    spent = float(sum(cost["check"]))
     sec.add(
-        f"predictive check in one AWO-DMC run: {calls} calls, {ms(spent).strip()} in all,"
-        f" largest {ms(largest).strip()}"
+        f"predictive check in one AWO-DMC run: {len(cost['check'])} calls, {ms(spent).strip()} in all,"
+        f" largest {ms(max(cost['check'], default=0)).strip()}"
+    )
+    sec.add(
+        f"  of which {len(cost['fit'])} FOPDT fits {ms(sum(cost['fit'])).strip()},"
+        f" {len(cost['simulate'])} closed-loop simulations {ms(sum(cost['simulate'])).strip()}"
     )
     build_on = time_calls(partial(construct, cfg, base_dir, adapt=True), REPEAT)
     per_on = (goal_ns - build_on.median - spent) / n
