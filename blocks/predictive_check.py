@@ -27,6 +27,7 @@ the first move to the mapped limits, which is what the QP's first move does when
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass
 from itertools import chain
 
@@ -153,7 +154,7 @@ class PredictiveCheck:
         self.gain = float(gain)
         self.record_size = self.window + self.d_max + 2
         # A forecast is never longer than the record (judge: max(window, scans recorded)).
-        self._rev_kernels = _kernels(self.s_ext, self.k1, self.p, self.record_size)
+        self._rev_kernel = _kernel(self.s_ext, self.k1, self.p, self.record_size)
         # τ from one scan to four windows (beyond that, a ramp: see _identify); a record's mv is
         # never longer than the record.
         self.tau_hi = 4.0 * self.window
@@ -255,13 +256,15 @@ class PredictiveCheck:
         """The closed loop in deviation from the setpoint change, ``after`` from scan ``switch``:
         DMC (flat free response at 0), weighting, shift (gap fill as in the shifter), OUT limits,
         and the identified plant."""
-        # From rest, the DMC's free response is a convolution of its past moves (see _kernels):
-        # ŷ(k) = Σ Δu_j·s[k−1−j] and K₁·F_k[1…p] = Σ Δu_j·g[k−1−j], one product a scan. The loop
-        # keeps to Python floats and local names: it is most of the check's time.
-        kernels = self._rev_kernels
-        size = kernels.shape[0]
+        # From rest, the DMC's free response is a convolution of its past moves (see _kernel):
+        # K₁·(r − y + ŷ) − K₁·F_k[1…p] = ΣK₁·(r − y) + Σ Δu_j·q[k−1−j], one product a scan. The
+        # loop keeps to Python floats and local names: it is most of a forecast's time.
+        kernel = self._rev_kernel
+        size = kernel.size
         dot = np.dot
-        hist = np.zeros(steps)
+        # The moves, stored through the array (a C double each) and read through numpy's view.
+        moves = array("d", bytes(8 * steps))
+        hist = np.frombuffer(moves)
         k1_sum = self.k1_sum
         hi, lo, rate_up, rate_dn = limits
         rated = rate_up > 0.0 or rate_dn > 0.0
@@ -270,6 +273,7 @@ class PredictiveCheck:
         pre = mv_pre.size
         sent = [*mv_pre.tolist(), *([0.0] * steps)]
         last = sent[pre - 1]
+        lag = pre - d
         refs = r_dev.tolist()
         a, b, n = before
         linear = b == 1.0
@@ -284,17 +288,15 @@ class PredictiveCheck:
                 linear = b == 1.0
                 u_lo, u_hi = _inverse(lo, a, b), _inverse(hi, a, b)
             out[k] = y
-            yhat, free = dot(hist[:k], kernels[size - k :]).tolist()
-            du = k1_sum * (refs[k] - (y - yhat)) - free
+            du = k1_sum * (refs[k] - y) + float(dot(hist[:k], kernel[size - k :]))
             # The DMC sees the OUT limits mapped into u-space (as the weighting maps them).
             if rated:
-                w_now = a * u if linear else math.copysign(abs(a * u) ** b, u)
-                if rate_up > 0.0:
-                    du = min(du, _inverse(w_now + rate_up, a, b) - u)
-                if rate_dn > 0.0:
-                    du = max(du, _inverse(w_now - rate_dn, a, b) - u)
-            u_new = min(max(u + du, u_lo), u_hi)
-            hist[k] = u_new - u
+                du = _rate_limited(du, u, a, b, rate_up, rate_dn)
+            # min(max(·, lo), hi) as conditional expressions: two calls a clip less.
+            u_new = u + du
+            u_new = u_lo if u_lo > u_new else u_new
+            u_new = u_hi if u_hi < u_new else u_new
+            moves[k] = u_new - u
             u = u_new
             queue.append(a * u if linear else math.copysign(abs(a * u) ** b, u))
             x = last
@@ -305,8 +307,9 @@ class PredictiveCheck:
                 x = min(x, last + rate_up)
             if rate_dn > 0.0:
                 x = max(x, last - rate_dn)
-            last = sent[pre + k] = min(max(x, lo), hi)
-            y = phi * y + drive * sent[pre + k - d]
+            x = lo if lo > x else x
+            last = sent[pre + k] = hi if hi < x else x
+            y = phi * y + drive * sent[lag + k]
         return np.array(out)
 
     @staticmethod
@@ -318,16 +321,28 @@ class PredictiveCheck:
         return Forecast(overshoot, iae)
 
 
-def _kernels(s_ext: FloatArray, k1: FloatArray, p: int, steps: int) -> FloatArray:
-    """s_c[m] = s[min(m, N)] and g[m] = Σᵢ K₁[i−1]·s[min(i + m, N)] (i = 1…p), m = 0…steps−1,
-    reversed, as the two columns of one array: the free response from rest,
-    F_k[i] = Σ_{j<k} Δu_j·s[min(i + k − 1 − j, N)] (induction on F_{k+1}[i] = F_k[i+1] + s_{i}·Δu_k),
-    read at i = 0 and through K₁."""
+def _kernel(s_ext: FloatArray, k1: FloatArray, p: int, steps: int) -> FloatArray:
+    """q[m] = ΣK₁·s[min(m, N)] − Σᵢ K₁[i−1]·s[min(i + m, N)] (i = 1…p), m = 0…steps−1, reversed.
+
+    From rest, the free response is F_k[i] = Σ_{j<k} Δu_j·s[min(i + k − 1 − j, N)] (induction on
+    F_{k+1}[i] = F_k[i+1] + s_i·Δu_k); the DMC's move K₁·(r − y + F_k[0] − F_k[1…p]) is then
+    ΣK₁·(r − y) plus the past moves convolved with q."""
     last = s_ext.size - 1
     m = np.arange(steps)
     s_c = s_ext[np.minimum(m, last)]
     g = s_ext[np.minimum(np.arange(1, p + 1)[None, :] + m[:, None], last)] @ k1
-    return np.ascontiguousarray(np.stack((s_c[::-1], g[::-1]), axis=1))
+    q: FloatArray = (float(k1.sum()) * s_c - g)[::-1].copy()
+    return q
+
+
+def _rate_limited(du: float, u: float, a: float, b: float, rate_up: float, rate_dn: float) -> float:
+    """The move du from u within the OUT rate limits (0: none), mapped into u-space."""
+    w_now = a * u if b == 1.0 else math.copysign(abs(a * u) ** b, u)
+    if rate_up > 0.0:
+        du = min(du, _inverse(w_now + rate_up, a, b) - u)
+    if rate_dn > 0.0:
+        du = max(du, _inverse(w_now - rate_dn, a, b) - u)
+    return du
 
 
 def _inverse(w: float, a: float, b: float) -> float:
