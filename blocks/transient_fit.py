@@ -120,12 +120,12 @@ class FopdtFitter:
         xs = sse = centre[:, None]
         for _ in range(ZOOMS):
             xs = self._zoom(centre, width)
-            sse = at_d.sse(xs)[0]
+            sse = at_d.sse(xs)
             centre = xs[rows, np.argmin(sse, axis=1)]
             width = 2.0 * width / (ZOOM - 1)
         # The centres, then the vertices: the first of equal fits is the centre's.
         final_x = np.stack((centre, _vertex(xs, sse)), axis=1)
-        sse, k = at_d.sse(final_x)
+        sse, k = at_d.fits(final_x)
         i = int(np.argmin(sse.T))
         row, col = i % chosen.size, i // chosen.size
         phi = math.exp(-1.0 / math.exp(float(final_x[row, col])))
@@ -159,22 +159,24 @@ def _vertex(xs: FloatArray, sse: FloatArray) -> list[float]:
 
 
 class _Powers:
-    """What a discounted sum over ``size`` samples needs of each φ: 1 − φ, φˡ and φ^−l.
+    """What a discounted sum over ``size`` samples needs of each φ: φˡ, φ^−l and Σ φ^2l.
 
     ``decay[:, l]`` = φˡ for l = 0…size (it may underflow to 0: φˡ is then below every other term),
     ``grow`` = φ^−l within a chunk of ``chunk`` samples, short enough that it cannot overflow.
     """
 
-    __slots__ = ("chunk", "decay", "gain", "grow", "phis")
+    __slots__ = ("chunk", "decay", "grow", "phis", "squares")
 
     def __init__(self, phis: FloatArray, size: int) -> None:
         rate = -np.log(phis)
         self.phis = phis
-        self.gain = -np.expm1(-rate)
         top = float(np.max(rate))
         self.chunk = size if top * (size - 1) <= SPAN else max(1, int(SPAN / top))
         self.decay = np.exp(-rate[:, None] * np.arange(size + 1.0)[None, :])
         self.grow = 1.0 / self.decay[:, : self.chunk]
+        # squares[:, n] = Σ_{l=1…n} φ^2l.
+        self.squares = np.zeros_like(self.decay)
+        np.cumsum(self.decay[:, 1:] ** 2, axis=1, out=self.squares[:, 1:])
 
 
 class _Problem:
@@ -206,27 +208,25 @@ class _Problem:
         last = self.t.size
         pre = self.pre
         top = ds.size - 1
+        # The SSE does not depend on the regressor's scale: full here is u ∗ h/(1 − φ).
         full = _discounted_cumsum(self.u, pw.decay, pw.grow)
-        full *= pw.gain[:, None]
-        b = full[:, pre - 1 - ds]
+        b = full[:, pre - 1 - top : pre][:, ::-1]
         at = full @ self.t_at[: ds.size].T
         power = pw.decay[:, 1 : last + 1]
         window = full[:, pre:]
         # The samples entering the window (pre − d) and leaving it (pre − d + J − 1), d = 1…D−1.
         enter = full[:, pre - top : pre][:, ::-1]
         leave = full[:, m - top :][:, ::-1]
-        aa = np.empty_like(b)
-        aa[:, 0] = np.einsum("ij,ij->i", window, window)
-        aa[:, 1:] = np.cumsum(enter * enter - leave * leave, axis=1) + aa[:, :1]
-        ap = np.empty_like(b)
-        ap[:, 0] = np.einsum("ij,ij->i", window, power)
+        aa0 = np.einsum("ij,ij->i", window, window)[:, None]
+        aa = np.concatenate((aa0, np.cumsum(enter * enter - leave * leave, axis=1) + aa0), axis=1)
+        ap0 = np.einsum("ij,ij->i", window, power)[:, None]
         moved = pw.phis[:, None] * enter - pw.decay[:, last + 1 : last + 2] * leave
-        ap[:, 1:] = _discounted_cumsum(moved, pw.decay, pw.grow) + pw.decay[:, 1 : top + 1] * ap[:, :1]
+        ap_d = _discounted_cumsum(moved, pw.decay, pw.grow) + pw.decay[:, 1 : top + 1] * ap0
+        ap = np.concatenate((ap0, ap_d), axis=1)
         tp = (power @ self.t)[:, None]
-        pp = np.einsum("ij,ij->i", power, power)[:, None]
         szt = at - b * tp
-        szz = aa - 2.0 * b * ap + b * b * pp
-        return _sse(self.tt, szt, szz)[0]
+        szz = aa - 2.0 * b * ap + b * b * pw.squares[:, last : last + 1]
+        return _sse(self.tt, szt, szz)
 
 
 class _AtDeadTimes:
@@ -261,27 +261,34 @@ class _AtDeadTimes:
         self.sums[:, :, 1] = cr[rows:, :count]
         self.sums[:, :, 2] = sig[:rows, ::-1]
         self.r0 = cr[rows:, :1]
-        self.lags = np.arange(count, dtype=float)
+        self.neg_lags = -np.arange(count, dtype=float)
         self.tt = prob.tt
 
-    def sse(self, xs: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """SSE and K at φ = exp(−1/exp(x)) for each x of ``xs``, row i at the i-th dead time."""
-        rates = np.exp(-xs)
-        powers = np.exp(-rates[:, :, None] * self.lags)
-        got = powers @ self.sums
-        phi = powers[:, :, 1]
-        gain = -np.expm1(-rates)
-        szt = gain * got[:, :, 0]
-        szz = gain / (1.0 + phi) * (2.0 * got[:, :, 1] - self.r0 - (phi * got[:, :, 2]) ** 2)
+    def sse(self, xs: FloatArray) -> FloatArray:
+        """SSE at φ = exp(−1/exp(x)) for each x of ``xs``, row i at the i-th dead time."""
+        _, szt, szz = self._sums(xs)
         return _sse(self.tt, szt, szz)
 
+    def fits(self, xs: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """SSE and K, as :meth:`sse`."""
+        rates, szt, szz = self._sums(xs)
+        return _sse(self.tt, szt, szz), szt / (-np.expm1(-rates) * szz)
 
-def _sse(tt: float, szt: FloatArray, szz: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """SSE and K of the one-column least squares: K = z·t / z·z, SSE = t·t − K·z·t."""
-    safe = np.where(szz > 1e-300, szz, np.inf)
-    k = szt / safe
-    sse = np.where(np.isfinite(safe), tt - k * szt, np.inf)
-    return sse, k
+    def _sums(self, xs: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """1/τ, Z·t and Z·Z in the units of Z (z = (1 − φ)·Z): Z·t = Σ φᴸ·c[L] and
+        Z·Z = (2Σ φᴸ·r[L] − r[0] − φ²Z[J−2]²)/(1 − φ²); the SSE does not depend on the scale."""
+        rates = np.exp(-xs)
+        powers = np.exp(rates[:, :, None] * self.neg_lags)
+        got = powers @ self.sums
+        phi = powers[:, :, 1]
+        szz = (2.0 * got[:, :, 1] - self.r0 - (phi * got[:, :, 2]) ** 2) / -np.expm1(-2.0 * rates)
+        return rates, got[:, :, 0], szz
+
+
+def _sse(tt: float, szt: FloatArray, szz: FloatArray) -> FloatArray:
+    """SSE of the one-column least squares, t·t − (z·t)²/z·z (inf where z is nil)."""
+    sse: FloatArray = np.where(szz > 1e-300, tt - szt * szt / np.where(szz > 1e-300, szz, 1.0), np.inf)
+    return sse
 
 
 def _discounted_cumsum(x: FloatArray, decay: FloatArray, grow: FloatArray) -> FloatArray:

@@ -118,7 +118,8 @@ def test_the_closed_forms_at_a_dead_time_are_the_direct_sum_of_squares() -> None
     ds = np.array([4, 13])
     at_d = tf._AtDeadTimes(prob, ds)
     taus = np.geomspace(0.3, 5000.0, 12).reshape(2, 6)  # row i at dead time ds[i]
-    sse, k = at_d.sse(np.log(taus))
+    sse, k = at_d.fits(np.log(taus))
+    np.testing.assert_array_equal(at_d.sse(np.log(taus)), sse)
     for (row, col), tau in np.ndenumerate(taus):
         want_sse, want_k = _direct_sse(prob.u, prob.t, pre, math.exp(-1.0 / tau), int(ds[row]))
         assert sse[row, col] == pytest.approx(want_sse, rel=1e-9, abs=1e-9 * prob.tt)
