@@ -5,8 +5,8 @@ harmful update does its harm once before it is undone. This check runs *before* 
 applied, at the update point only (never on the common scan):
 
 1. **Record.** Every scan, the weight updater pushes the DMC output u, the PV y, the working
-   setpoint r and the plant output sent one scan earlier into :class:`TransientRecord` (a ring
-   of rows of Python floats: one store a scan).
+   setpoint r and the plant output sent one scan earlier into :class:`TransientRecord` (ring
+   buffers of C doubles: four stores a scan).
 2. **Identify.** A FOPDT is fitted to the plant output and the PV since the setpoint change
    (:class:`blocks.transient_fit.FopdtFitter`, made once per loop).
 3. **Replay.** The closed loop — this DMC (its step response and gain row), the AWO weighting,
@@ -29,7 +29,6 @@ from __future__ import annotations
 import math
 from array import array
 from dataclasses import dataclass
-from itertools import chain
 
 import numpy as np
 
@@ -64,20 +63,27 @@ class Verdict:
 
 
 class TransientRecord:
-    """The last ``size`` scans of u, y, r and the plant output, as a ring of rows (state, in place)."""
+    """The last ``size`` scans of u, y, r and the plant output, as ring buffers of C doubles (stdlib
+    arrays: a store a value, and read back as numpy copies, not one Python float at a time)."""
 
-    __slots__ = ("count", "rows", "size", "start")
+    __slots__ = ("count", "mv", "r", "size", "start", "u", "y")
 
     def __init__(self, size: int) -> None:
         self.size = size
-        # Row k: u, y, r of scan k and the plant output of scan k − 1 (one store a scan).
-        self.rows = [(0.0, 0.0, 0.0, 0.0)] * size
+        self.u = array("d", bytes(8 * size))
+        self.y = array("d", bytes(8 * size))
+        self.r = array("d", bytes(8 * size))
+        self.mv = array("d", bytes(8 * size))
         self.count = 0
         self.start = 0
 
     def push(self, u: float, y: float, r: float, mv_prev: float) -> None:
         """This scan's u, y, r, and the plant output of the previous scan."""
-        self.rows[self.count % self.size] = (u, y, r, mv_prev)
+        i = self.count % self.size
+        self.u[i] = u
+        self.y[i] = y
+        self.r[i] = r
+        self.mv[i - 1] = mv_prev
         self.count += 1
 
     def mark_start(self) -> None:
@@ -95,22 +101,23 @@ class TransientRecord:
         pre = min(pre, self.size - n)
         if n < 2 or pre < 1 or self.start < 1:
             return None
+        size = self.size
+
+        def take(buf: array[float], first: int, last: int) -> FloatArray:
+            # Scans first…last−1 of the ring, copied out: one slice, or two where it wraps.
+            ring = np.frombuffer(buf)
+            i = first % size
+            j = i + last - first
+            return ring[i:j].copy() if j <= size else np.concatenate((ring[i:], ring[: j - size]))
+
         s, e = self.start, count
         known = min(pre, s)
-        # Rows s − known + 1 … e − 1: mv of scans s − known … e − 2, and u, y, r from scan s on; one
-        # slice of the ring, or two where it wraps.
-        first = s - known + 1
-        i = first % self.size
-        j = i + e - first
-        rows = self.rows[i:j] if j <= self.size else self.rows[i:] + self.rows[: j - self.size]
-        flat = np.fromiter(chain.from_iterable(rows), float, 4 * len(rows))
-        cols = flat.reshape(-1, 4).T.copy()
-        mv = cols[3]
+        mv = take(self.mv, s - known, e - 1)
         if known < pre:
             # A change soon after start: before the first scan the plant was at rest at the first
             # output, as the DMC itself assumes.
             mv = np.concatenate((np.full(pre - known, mv[0]), mv))
-        return cols[0, known - 1 :], cols[1, known - 1 :], cols[2, known - 1 :], mv, pre
+        return take(self.u, s, e), take(self.y, s, e), take(self.r, s, e), mv, pre
 
 
 class PredictiveCheck:
@@ -172,7 +179,7 @@ class PredictiveCheck:
         if got is None:
             return Verdict(UNPREDICTABLE)
         _, y, r, mv, pre = got
-        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(mv)) and np.all(np.isfinite(r))):
+        if not (np.isfinite(y).all() and np.isfinite(mv).all() and np.isfinite(r).all()):
             return Verdict(UNPREDICTABLE)
         tau_hi = self.tau_hi
         fit = self._fitter.fit(mv, y, pre)
@@ -217,7 +224,7 @@ class PredictiveCheck:
         dev_limits = (hi - ref, lo - ref, rate_up * self.ts_s, rate_dn * self.ts_s)
         # The forecast without the candidate starts with the replay of what was recorded.
         base_y = self._simulate(fit, r_dev, mv_pre, current, current, horizon, horizon, dev_limits)
-        err = float(np.sqrt(np.mean((base_y[:n_rec] - (y - y0)) ** 2))) / span
+        err = math.sqrt(float(((base_y[:n_rec] - (y - y0)) ** 2).mean())) / span
         if err > self.replay_tol:
             return Verdict(UNPREDICTABLE, fit, found.nrmse, err)
         switch = n_rec if online else 0
@@ -316,8 +323,8 @@ class PredictiveCheck:
     def _metrics(y: FloatArray, r_dev: FloatArray, span: float) -> Forecast:
         final = float(r_dev[-1])
         direction = 1.0 if final >= 0.0 else -1.0
-        overshoot = max(0.0, float(np.max(direction * (y - final)))) / span
-        iae = float(np.sum(np.abs(r_dev - y))) / span
+        overshoot = max(0.0, float((direction * (y - final)).max())) / span
+        iae = float(np.abs(r_dev - y).sum()) / span
         return Forecast(overshoot, iae)
 
 
