@@ -6,9 +6,9 @@ applied, at the update point only (never on the common scan):
 
 1. **Record.** Every scan, the weight updater pushes the DMC output u, the PV y, the working
    setpoint r and the plant output sent one scan earlier into :class:`TransientRecord` (ring
-   buffers of Python floats: four stores a scan).
+   buffers of C doubles: four stores a scan).
 2. **Identify.** A FOPDT is fitted to the plant output and the PV since the setpoint change
-   (:func:`blocks.transient_fit.fit_fopdt`).
+   (:class:`blocks.transient_fit.FopdtFitter`, made once per loop).
 3. **Replay.** The closed loop — this DMC (its step response and gain row), the AWO weighting,
    the dead-time shift, the OUT rate and position limits, and the identified plant — is simulated
    from the setpoint change with the weights that were in effect. If the replay does not
@@ -27,12 +27,13 @@ the first move to the mapped limits, which is what the QP's first move does when
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass
 
 import numpy as np
 
 from blocks.step_model import FloatArray, extended_step
-from blocks.transient_fit import TransientFit, fit_fopdt
+from blocks.transient_fit import FopdtFitter, TransientFit
 
 Weights = tuple[float, float, int]
 
@@ -62,16 +63,17 @@ class Verdict:
 
 
 class TransientRecord:
-    """The last ``size`` scans of u, y, r and the plant output, as ring buffers (state, in place)."""
+    """The last ``size`` scans of u, y, r and the plant output, as ring buffers of C doubles (stdlib
+    arrays: a store a value, and read back as numpy copies, not one Python float at a time)."""
 
     __slots__ = ("count", "mv", "r", "size", "start", "u", "y")
 
     def __init__(self, size: int) -> None:
         self.size = size
-        self.u = [0.0] * size
-        self.y = [0.0] * size
-        self.r = [0.0] * size
-        self.mv = [0.0] * size
+        self.u = array("d", bytes(8 * size))
+        self.y = array("d", bytes(8 * size))
+        self.r = array("d", bytes(8 * size))
+        self.mv = array("d", bytes(8 * size))
         self.count = 0
         self.start = 0
 
@@ -101,8 +103,12 @@ class TransientRecord:
             return None
         size = self.size
 
-        def take(buf: list[float], first: int, last: int) -> FloatArray:
-            return np.array([buf[j % size] for j in range(first, last)], dtype=float)
+        def take(buf: array[float], first: int, last: int) -> FloatArray:
+            # Scans first…last−1 of the ring, copied out: one slice, or two where it wraps.
+            ring = np.frombuffer(buf)
+            i = first % size
+            j = i + last - first
+            return ring[i:j].copy() if j <= size else np.concatenate((ring[i:], ring[: j - size]))
 
         s, e = self.start, count
         known = min(pre, s)
@@ -155,7 +161,11 @@ class PredictiveCheck:
         self.gain = float(gain)
         self.record_size = self.window + self.d_max + 2
         # A forecast is never longer than the record (judge: max(window, scans recorded)).
-        self._s_rev, self._g_rev = _kernels(self.s_ext, self.k1, self.p, self.record_size)
+        self._rev_kernel = _kernel(self.s_ext, self.k1, self.p, self.record_size)
+        # τ from one scan to four windows (beyond that, a ramp: see _identify); a record's mv is
+        # never longer than the record.
+        self.tau_hi = 4.0 * self.window
+        self._fitter = FopdtFitter(self.d_max, 1.0, self.tau_hi, self.record_size)
 
     def new_record(self) -> TransientRecord:
         return TransientRecord(self.record_size)
@@ -169,16 +179,16 @@ class PredictiveCheck:
         if got is None:
             return Verdict(UNPREDICTABLE)
         _, y, r, mv, pre = got
-        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(mv)) and np.all(np.isfinite(r))):
+        if not (np.isfinite(y).all() and np.isfinite(mv).all() and np.isfinite(r).all()):
             return Verdict(UNPREDICTABLE)
-        tau_hi = 4.0 * self.window
-        fit = fit_fopdt(mv, y, pre, self.d_max, 1.0, tau_hi)
+        tau_hi = self.tau_hi
+        fit = self._fitter.fit(mv, y, pre)
         if fit is None or not math.isfinite(fit.k) or fit.k * float(self.s_ext[-1]) <= 0.0:
             return Verdict(UNPREDICTABLE)
         if fit.tau_s(1.0) > 0.9 * tau_hi:
             # A ramp so far: the gain and the time constant cannot be told apart yet.
             return Verdict(UNPREDICTABLE)
-        spread = float(np.ptp(y))
+        spread = float(y.max() - y.min())
         return Verdict(FOUND, fit, fit.rms / spread if spread > 0.0 else math.inf)
 
     def judge(
@@ -214,7 +224,7 @@ class PredictiveCheck:
         dev_limits = (hi - ref, lo - ref, rate_up * self.ts_s, rate_dn * self.ts_s)
         # The forecast without the candidate starts with the replay of what was recorded.
         base_y = self._simulate(fit, r_dev, mv_pre, current, current, horizon, horizon, dev_limits)
-        err = float(np.sqrt(np.mean((base_y[:n_rec] - (y - y0)) ** 2))) / span
+        err = math.sqrt(float(((base_y[:n_rec] - (y - y0)) ** 2).mean())) / span
         if err > self.replay_tol:
             return Verdict(UNPREDICTABLE, fit, found.nrmse, err)
         switch = n_rec if online else 0
@@ -253,42 +263,49 @@ class PredictiveCheck:
         """The closed loop in deviation from the setpoint change, ``after`` from scan ``switch``:
         DMC (flat free response at 0), weighting, shift (gap fill as in the shifter), OUT limits,
         and the identified plant."""
-        # From rest, the DMC's free response is a convolution of its past moves (see _kernels):
-        # ŷ(k) = Σ Δu_j·s[k−1−j] and K₁·F_k[1…p] = Σ Δu_j·g[k−1−j], two dot products a scan.
-        s_rev, g_rev = self._kernels(steps)
-        hist = np.zeros(steps)
+        # From rest, the DMC's free response is a convolution of its past moves (see _kernel):
+        # K₁·(r − y + ŷ) − K₁·F_k[1…p] = ΣK₁·(r − y) + Σ Δu_j·q[k−1−j], one product a scan. The
+        # loop keeps to Python floats and local names: it is most of a forecast's time.
+        kernel = self._rev_kernel
+        size = kernel.size
+        dot = np.dot
+        # The moves, stored through the array (a C double each) and read through numpy's view.
+        moves = array("d", bytes(8 * steps))
+        hist = np.frombuffer(moves)
         k1_sum = self.k1_sum
         hi, lo, rate_up, rate_dn = limits
-        phi, gain, d = fit.phi, fit.k, fit.d
+        rated = rate_up > 0.0 or rate_dn > 0.0
+        phi, d = fit.phi, fit.d
+        drive = (1.0 - phi) * fit.k
         pre = mv_pre.size
-        sent = [*(float(x) for x in mv_pre), *([0.0] * steps)]
+        sent = [*mv_pre.tolist(), *([0.0] * steps)]
+        last = sent[pre - 1]
+        lag = pre - d
+        refs = r_dev.tolist()
         a, b, n = before
+        linear = b == 1.0
         queue = [0.0] * n
         y = 0.0
         u = 0.0
-        out = np.empty(steps)
+        out = [0.0] * steps
         u_lo, u_hi = _inverse(lo, a, b), _inverse(hi, a, b)
         for k in range(steps):
             if k == switch:
                 a, b, n = after
+                linear = b == 1.0
                 u_lo, u_hi = _inverse(lo, a, b), _inverse(hi, a, b)
             out[k] = y
-            past = hist[:k]
-            yhat = float(past @ s_rev[steps - k :])
-            du = k1_sum * (float(r_dev[k]) - (y - yhat)) - float(past @ g_rev[steps - k :])
+            du = k1_sum * (refs[k] - y) + float(dot(hist[:k], kernel[size - k :]))
             # The DMC sees the OUT limits mapped into u-space (as the weighting maps them).
-            if rate_up > 0.0 or rate_dn > 0.0:
-                w_now = a * u if b == 1.0 else math.copysign(abs(a * u) ** b, u)
-                if rate_up > 0.0:
-                    du = min(du, _inverse(w_now + rate_up, a, b) - u)
-                if rate_dn > 0.0:
-                    du = max(du, _inverse(w_now - rate_dn, a, b) - u)
-            u_new = min(max(u + du, u_lo), u_hi)
-            du = u_new - u
+            if rated:
+                du = _rate_limited(du, u, a, b, rate_up, rate_dn)
+            # min(max(·, lo), hi) as conditional expressions: two calls a clip less.
+            u_new = u + du
+            u_new = u_lo if u_lo > u_new else u_new
+            u_new = u_hi if u_hi < u_new else u_new
+            moves[k] = u_new - u
             u = u_new
-            hist[k] = du
-            queue.append(a * u if b == 1.0 else math.copysign(abs(a * u) ** b, u))
-            last = sent[pre + k - 1]
+            queue.append(a * u if linear else math.copysign(abs(a * u) ** b, u))
             x = last
             while len(queue) > n:
                 x = queue.pop(0)
@@ -297,32 +314,42 @@ class PredictiveCheck:
                 x = min(x, last + rate_up)
             if rate_dn > 0.0:
                 x = max(x, last - rate_dn)
-            sent[pre + k] = min(max(x, lo), hi)
-            y = phi * y + (1.0 - phi) * gain * sent[pre + k - d]
-        return out
-
-    def _kernels(self, steps: int) -> tuple[FloatArray, FloatArray]:
-        """The last ``steps`` of the reversed kernels made at construction (see :func:`_kernels`)."""
-        return self._s_rev[-steps:], self._g_rev[-steps:]
+            x = lo if lo > x else x
+            last = sent[pre + k] = hi if hi < x else x
+            y = phi * y + drive * sent[lag + k]
+        return np.array(out)
 
     @staticmethod
     def _metrics(y: FloatArray, r_dev: FloatArray, span: float) -> Forecast:
         final = float(r_dev[-1])
         direction = 1.0 if final >= 0.0 else -1.0
-        overshoot = max(0.0, float(np.max(direction * (y - final)))) / span
-        iae = float(np.sum(np.abs(r_dev - y))) / span
+        overshoot = max(0.0, float((direction * (y - final)).max())) / span
+        iae = float(np.abs(r_dev - y).sum()) / span
         return Forecast(overshoot, iae)
 
 
-def _kernels(s_ext: FloatArray, k1: FloatArray, p: int, steps: int) -> tuple[FloatArray, FloatArray]:
-    """s_c[m] = s[min(m, N)] and g[m] = Σᵢ K₁[i−1]·s[min(i + m, N)] (i = 1…p), m = 0…steps−1,
-    reversed: the free response from rest, F_k[i] = Σ_{j<k} Δu_j·s[min(i + k − 1 − j, N)]
-    (induction on F_{k+1}[i] = F_k[i+1] + s_{i}·Δu_k), read at i = 0 and through K₁."""
+def _kernel(s_ext: FloatArray, k1: FloatArray, p: int, steps: int) -> FloatArray:
+    """q[m] = ΣK₁·s[min(m, N)] − Σᵢ K₁[i−1]·s[min(i + m, N)] (i = 1…p), m = 0…steps−1, reversed.
+
+    From rest, the free response is F_k[i] = Σ_{j<k} Δu_j·s[min(i + k − 1 − j, N)] (induction on
+    F_{k+1}[i] = F_k[i+1] + s_i·Δu_k); the DMC's move K₁·(r − y + F_k[0] − F_k[1…p]) is then
+    ΣK₁·(r − y) plus the past moves convolved with q."""
     last = s_ext.size - 1
     m = np.arange(steps)
     s_c = s_ext[np.minimum(m, last)]
     g = s_ext[np.minimum(np.arange(1, p + 1)[None, :] + m[:, None], last)] @ k1
-    return s_c[::-1].copy(), g[::-1].copy()
+    q: FloatArray = (float(k1.sum()) * s_c - g)[::-1].copy()
+    return q
+
+
+def _rate_limited(du: float, u: float, a: float, b: float, rate_up: float, rate_dn: float) -> float:
+    """The move du from u within the OUT rate limits (0: none), mapped into u-space."""
+    w_now = a * u if b == 1.0 else math.copysign(abs(a * u) ** b, u)
+    if rate_up > 0.0:
+        du = min(du, _inverse(w_now + rate_up, a, b) - u)
+    if rate_dn > 0.0:
+        du = max(du, _inverse(w_now - rate_dn, a, b) - u)
+    return du
 
 
 def _inverse(w: float, a: float, b: float) -> float:
