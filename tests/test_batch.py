@@ -204,6 +204,9 @@ def test_a_stacked_row_is_a_view_and_put_stores_it_back() -> None:
 # --- the whole loop ---------------------------------------------------------------------------
 
 
+_FITTED = {"model_k", "model_tau_s", "model_theta_s", "model_nrmse", "forecast_ratio"}
+
+
 def _loop(adapt: bool = True) -> tuple[Any, Any, Any]:
     cfg = load_scenario(PAPER_DIR / "sim_a.yaml")
     lp = cfg.loop.to_params(cfg.scan_period_s, PAPER_DIR)
@@ -265,7 +268,10 @@ def test_the_loop_in_a_batch_equals_each_case_alone_through_operator_actions() -
             for j, name in enumerate(compiled.order):
                 for port, value in ex.outputs[j].items():
                     got = np.broadcast_to(batch.outputs[j][port], (B,))[i].item()
-                    _same(got, value, f"scan {k} case {i} {name}.{port}", rel=1e-9)
+                    # The FOPDT the check fitted is the vertex of a flat minimum: a rounding in its
+                    # record moves it by about the square root of that (1e-8, not 1e-16).
+                    rel = 1e-6 if port in _FITTED else 1e-9
+                    _same(got, value, f"scan {k} case {i} {name}.{port}", rel)
             plants_s[i].apply(mv_s)
             plants_s[i].advance()
         for p, u in zip(plants_b, mv_b.tolist(), strict=True):
