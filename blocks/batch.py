@@ -10,12 +10,14 @@ leading case axis — but only on the common path. So a block may offer, beside 
   or a plain value when it is the same for every case (a parameter); an output likewise.
 
 and nothing else changes: the scalar ``step`` stays the definition of the block. A batched step
-runs the scan's common path as array arithmetic over the cases that take it, through the same
-helpers the scalar step calls where the arithmetic is more than one line, and every other case —
-a mode change, a limit, the first scan, a setpoint change — through the scalar ``step`` itself, on
-a view of that case's state (:class:`Stacked` rows). So a rare branch exists once. Each batched
-block is checked against its scalar step case by case (``tests/test_batch_blocks.py``) and the
-whole loop against per-case runs (``tests/test_map_batch.py``).
+runs the scan's common path as array arithmetic over the cases that take it — the same operations
+in the same order, through the same function where the arithmetic is more than a line (the
+weighting's linear map) — and every other case — a mode change, a limit and the QP, the first
+scan, a setpoint change, the predictive check — through the scalar ``step`` itself, on a view of
+that case's state (:class:`Stacked` rows). So a rare branch exists once; the common path is
+written twice, as scalar and as array code, and each batched block is checked against its scalar
+step, case by case and scan by scan, through its rare paths and in the whole loop
+(``tests/test_batch.py``), and every run against the per-case run (``tests/test_map_batch.py``).
 
 A block without a batched step runs per case through :class:`PerCase`.
 """
